@@ -1,0 +1,185 @@
+"""The SHS MuJoCo scene: the G1, a floor, a rigid vertical task surface, a support surface,
+IMU and wrist force/torque sensors, and the solver options.
+
+World frame: x forward (towards the surfaces), y left, z up; the robot starts with its foot
+midpoint at the origin facing +x. Surface normals point out of the surface, towards the robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from shs_runtime.config import require
+from shs_runtime.robot.description import RobotDescription, Side
+from shs_runtime.robot.mujoco_model import ENV_CONAFFINITY, ENV_CONTYPE, build_robot_spec
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SurfaceConfig:
+    """A rigid planar panel (a thin box) the robot can touch."""
+
+    enabled: bool = True
+    """False removes the panel from the scene."""
+    center: Vec3
+    """Centre of the contact face, world frame [m]."""
+    normal: Vec3
+    """Outward unit normal of the contact face (towards the robot)."""
+    size: tuple[float, float]
+    """Extent of the face [m]: (width along the horizontal in-plane axis, height)."""
+    thickness: float = 0.05
+    """Panel thickness behind the face [m]."""
+    friction: float = 0.8
+    """Sliding friction coefficient against the hands."""
+
+    def validate(self, source: str) -> None:
+        n = np.asarray(self.normal)
+        require(bool(np.linalg.norm(n) > 0.5), "normal must be a non-zero vector", source=source, key="normal", found=self.normal)
+        require(min(self.size) > 0 and self.thickness > 0, "size and thickness must be positive", source=source, key="size", found=self.size)
+        require(self.friction >= 0, "friction must be >= 0", source=source, key="friction", found=self.friction)
+
+    def unit_normal(self) -> NDArray[np.float64]:
+        n = np.asarray(self.normal, dtype=float)
+        return n / np.linalg.norm(n)
+
+    def frame(self) -> NDArray[np.float64]:
+        """world_R_surface: columns (in-plane horizontal-ish axis, in-plane second axis, normal)."""
+        n = self.unit_normal()
+        ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        u = np.cross(ref, n)
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        return np.column_stack([u, v, n])
+
+
+def _default_task_surface() -> SurfaceConfig:
+    # A wall panel in front of the robot, to the working (right) side.
+    return SurfaceConfig(center=(0.50, -0.20, 1.00), normal=(-1.0, 0.0, 0.0), size=(0.60, 1.00), friction=0.6)
+
+
+def _default_support_surface() -> SurfaceConfig:
+    # A separate panel for the supporting (left) hand, coplanar with the task surface.
+    return SurfaceConfig(center=(0.50, 0.35, 1.00), normal=(-1.0, 0.0, 0.0), size=(0.40, 1.00), friction=0.8)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ContactConfig:
+    """Contact model parameters (MuJoCo)."""
+
+    ground_friction: float = 1.0
+    """Foot-floor sliding friction coefficient."""
+    solref: tuple[float, float] = (0.01, 1.0)
+    """Contact stiffness/damping as (time constant [s], damping ratio)."""
+    solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
+    cone: Literal["elliptic", "pyramidal"] = "elliptic"
+    """Elliptic: the pyramidal cone lets loaded feet creep several mm/s."""
+    impratio: float = 100.0
+    """Frictional-to-normal impedance ratio; high values stop creep under load."""
+    foot_contacts: Literal["edges", "all"] = "edges"
+    """Which sole capsules touch the floor. "edges": the two outer long capsules, i.e. four
+    contact points at the corners of the sole (the hull loses 8 mm per side at the toe); "all":
+    all seven (14 contacts per foot). On a flat rigid floor the inner capsules carry no
+    information and cost more than half the physics time."""
+
+    def validate(self, source: str) -> None:
+        require(self.ground_friction > 0, "must be > 0", source=source, key="ground_friction", found=self.ground_friction)
+        require(self.solref[0] > 0, "time constant must be > 0", source=source, key="solref", found=self.solref)
+        require(self.impratio >= 1, "must be >= 1", source=source, key="impratio", found=self.impratio)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneConfig:
+    """Everything in the world that is not the robot."""
+
+    task_surface: SurfaceConfig = field(default_factory=_default_task_surface)
+    support_surface: SurfaceConfig = field(default_factory=_default_support_surface)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    working_side: Side = "right"
+    """The hand carrying the F/T sensor and doing the task; the other one braces."""
+    timestep: float = 0.001
+    """Physics step [s] (the PD law is evaluated at every step, like a motor driver)."""
+
+    def validate(self, source: str) -> None:
+        require(0 < self.timestep <= 0.005, "must be in (0, 0.005]", source=source, key="timestep", found=self.timestep)
+
+
+TASK_SURFACE = "task_surface"
+SUPPORT_SURFACE = "support_surface"
+FLOOR = "floor"
+
+
+def add_surface(spec: mujoco.MjSpec, name: str, cfg: SurfaceConfig) -> None:
+    """Add a panel as a static body so it can be moved (`body_pos`) or disabled at run time."""
+    R = cfg.frame()
+    n = R[:, 2]
+    centre = np.asarray(cfg.center, dtype=float) - n * cfg.thickness / 2
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, R.flatten())
+    body = spec.worldbody.add_body(name=name, pos=centre, quat=quat)
+    body.add_geom(
+        name=name,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[cfg.size[0] / 2, cfg.size[1] / 2, cfg.thickness / 2],
+        friction=[cfg.friction, 0.005, 0.0001],
+        contype=ENV_CONTYPE if cfg.enabled else 0,
+        conaffinity=ENV_CONAFFINITY if cfg.enabled else 0,
+        rgba=[0.55, 0.6, 0.75, 1.0] if cfg.enabled else [0.55, 0.6, 0.75, 0.0],
+    )
+
+
+def build_scene(desc: RobotDescription, cfg: SceneConfig) -> mujoco.MjSpec:
+    """Robot + world + sensors as one MjSpec."""
+    spec = build_robot_spec(desc)
+    spec.option.timestep = cfg.timestep
+    spec.option.gravity = [0.0, 0.0, -9.81]
+    c = cfg.contact
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC if c.cone == "elliptic" else mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.option.impratio = c.impratio
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # 1e-6 is far below contact-force noise and ~10% faster than the 1e-8 default.
+    spec.option.tolerance = 1e-6
+    spec.option.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
+    # Contact parameters for every robot geom (the env side mixes in the same values).
+    for geom in spec.geoms:
+        geom.solref = list(c.solref)
+        geom.solimp = list(c.solimp)
+        geom.friction = [c.ground_friction, 0.005, 0.0001]
+    if c.foot_contacts == "edges":
+        for geom in spec.geoms:
+            if any(f"_foot{k}_collision" in geom.name for k in (1, 3, 4, 5, 7)):
+                geom.contype = 0
+    spec.worldbody.add_geom(
+        name=FLOOR,
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        friction=[c.ground_friction, 0.005, 0.0001],
+        solref=list(c.solref),
+        solimp=list(c.solimp),
+        contype=ENV_CONTYPE,
+        conaffinity=ENV_CONAFFINITY,
+        rgba=[0.3, 0.33, 0.36, 1.0],
+    )
+    add_surface(spec, TASK_SURFACE, cfg.task_surface)
+    add_surface(spec, SUPPORT_SURFACE, cfg.support_surface)
+    # Friction between a hand and a panel is the panel's (MuJoCo takes the max of the pair,
+    # so hands get a low coefficient and panels carry theirs).
+    for side in ("left", "right"):
+        for geom in spec.geoms:
+            if geom.name == f"{side}_hand_collision":
+                geom.friction = [0.1, 0.005, 0.0001]
+    spec.worldbody.add_light(name="sun", pos=[0, 0, 3.0], dir=[0, 0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    spec.worldbody.add_camera(name="side", pos=[0.3, -2.2, 1.2], xyaxes=[1, 0, 0, 0, 0.3, 1])
+
+    spec.add_sensor(name="imu_quat", type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu_in_pelvis")
+    spec.add_sensor(name="imu_gyro", type=mujoco.mjtSensor.mjSENS_GYRO, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu_in_pelvis")
+    spec.add_sensor(name="imu_acc", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu_in_pelvis")
+    ft_site = f"{cfg.working_side}_wrist_ft"
+    spec.add_sensor(name="wrist_force", type=mujoco.mjtSensor.mjSENS_FORCE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=ft_site)
+    spec.add_sensor(name="wrist_torque", type=mujoco.mjtSensor.mjSENS_TORQUE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=ft_site)
+    return spec

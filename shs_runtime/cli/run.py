@@ -1,0 +1,173 @@
+"""`shs-run`: run the SHS runtime on a backend.
+
+    shs-run --backend sim --duration 10 --summary-json out.json
+    shs-run --backend sim --realtime --viewer          # watch it (needs a display)
+    shs-run --backend sim --config my_run.yaml         # sim/runner settings from YAML
+
+The CLI is thin: it parses arguments into a `RunConfig`, builds the backend, controller and
+runner, runs, prints the summary and exits non-zero on a fault or an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from hal.sim.backend import SimBackend, SimConfig
+from shs_runtime.config import from_dict, load_yaml
+from shs_runtime.errors import ConfigError, NotAvailableError, ShsError
+from shs_runtime.runner import Runner, RunnerConfig, RunSummary
+
+BACKENDS = ("sim", "g1", "replay")
+CONTROLLERS = ("hold",)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """Everything `shs-run` needs; the YAML file given with --config has these keys."""
+
+    backend: Literal["sim", "g1", "replay"] = "sim"
+    controller: Literal["hold"] = "hold"
+    duration: float = 10.0
+    """Run time after start [s] (ramp and hold included)."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    runner: RunnerConfig = field(default_factory=RunnerConfig)
+    viewer: bool = False
+    """Open the interactive MuJoCo viewer (sim only, needs a display; implies real time)."""
+
+    def validate(self, source: str) -> None:
+        if self.duration <= 0:
+            raise ConfigError("must be > 0", source=source, key="duration", found=self.duration)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="shs-run",
+        description="Run the SHS runtime: ramp to the standing pose, hold, run the controller.",
+    )
+    p.add_argument("--backend", choices=BACKENDS, help="robot backend (default: sim)")
+    p.add_argument("--controller", choices=CONTROLLERS, help="controller in ACTIVE (default: hold)")
+    p.add_argument("--duration", type=float, help="run time [s] (default: 10)")
+    p.add_argument("--config", type=Path, help="YAML file with RunConfig keys (backend, sim, runner...)")
+    p.add_argument("--summary-json", type=Path, help="write the run summary as JSON to this file")
+    p.add_argument("--realtime", action="store_true", help="sim: advance physics in wall-clock time")
+    p.add_argument("--viewer", action="store_true", help="sim: open the MuJoCo viewer (needs a display)")
+    p.add_argument("--seed", type=int, help="sim: noise seed")
+    p.add_argument("--quiet", action="store_true", help="print only errors")
+    return p
+
+
+def resolve_config(args: argparse.Namespace) -> RunConfig:
+    """Merge the YAML file (if any) and the command-line flags; flags win."""
+    cfg = RunConfig()
+    if args.config is not None:
+        cfg = from_dict(RunConfig, load_yaml(args.config) or {}, source=str(args.config))
+    if args.backend is not None:
+        cfg = replace(cfg, backend=args.backend)
+    if args.controller is not None:
+        cfg = replace(cfg, controller=args.controller)
+    if args.duration is not None:
+        if args.duration <= 0:
+            raise ConfigError("must be > 0", source="argument", key="--duration", found=args.duration)
+        cfg = replace(cfg, duration=args.duration)
+    sim = cfg.sim
+    if args.realtime or args.viewer:
+        sim = replace(sim, realtime=True)
+    if args.seed is not None:
+        sim = replace(sim, seed=args.seed)
+    return replace(cfg, sim=sim, viewer=cfg.viewer or args.viewer)
+
+
+def make_backend(cfg: RunConfig) -> SimBackend:
+    if cfg.backend == "sim":
+        return SimBackend(cfg.sim)
+    raise NotAvailableError(
+        f"backend '{cfg.backend}' is not available yet in this build; available now: sim"
+    )
+
+
+def format_summary(s: RunSummary) -> str:
+    tc, cc = s.tick_compute, s.controller_compute
+    lines = [
+        f"shs-run: {s.backend} / {s.controller}: {s.duration_s:.2f} s, {s.ticks} PD ticks "
+        f"({s.control_ticks} control ticks), final mode {s.final_mode}",
+        f"  modes        " + ", ".join(f"{k} {v / 200:.2f} s" for k, v in s.modes.items() if v),
+        f"  tick compute p50 {tc['p50_us']:.0f} us  p99 {tc['p99_us']:.0f} us  max {tc['max_us']:.0f} us"
+        f"   (controller p50 {cc['p50_us']:.0f} us, p99 {cc['p99_us']:.0f} us)",
+        f"  overruns     {s.overruns}   wall time {s.wall_time_s:.2f} s "
+        f"({s.duration_s / max(s.wall_time_s, 1e-9):.1f}x real time)",
+        f"  pelvis height (encoders + IMU) min {s.pelvis_height_est['min_m']:.3f} m  "
+        f"max {s.pelvis_height_est['max_m']:.3f} m",
+    ]
+    if s.truth:
+        lines.append(
+            f"  sim truth    pelvis height {s.truth['pelvis_height_min_m']:.3f}..{s.truth['pelvis_height_max_m']:.3f} m, "
+            f"max foot slip {s.truth['max_foot_slip_m'] * 1000:.1f} mm"
+        )
+    lines.append(f"  safety       {s.safety['latched']}" + (f" ({s.safety['reason']})" if s.safety["reason"] else ""))
+    if s.faults:
+        lines.append(f"  faults       {len(s.faults)}:")
+        lines += [f"    tick {f['tick']}: {f['watchdog']} -> {f['level']}: {f['reason']}" for f in s.faults]
+    else:
+        lines.append("  faults       none")
+    lines.append(f"  fell         {'YES' if s.fell else 'no'}")
+    if s.error:
+        lines.append(f"  error        {s.error}")
+    return "\n".join(lines)
+
+
+def _attach_viewer(backend: SimBackend) -> Any:
+    if not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
+        raise NotAvailableError("--viewer needs a display (DISPLAY is not set); run headless without it")
+    import mujoco.viewer
+
+    return mujoco.viewer.launch_passive(backend.model, backend.data)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = resolve_config(args)
+        backend = make_backend(cfg)
+        runner = Runner(backend, config=cfg.runner, working_side=cfg.sim.scene.working_side)
+        viewer = None
+        if cfg.viewer:
+            backend.open()
+            viewer = _attach_viewer(backend)
+            runner_sinks_viewer(runner, viewer, backend)
+        summary = runner.run(cfg.duration)
+        if viewer is not None:
+            viewer.close()
+    except ShsError as exc:
+        print(f"shs-run: error: {exc}", file=sys.stderr)
+        return 2
+    if args.summary_json is not None:
+        args.summary_json.parent.mkdir(parents=True, exist_ok=True)
+        args.summary_json.write_text(json.dumps(summary.as_dict(), indent=2, default=str) + "\n")
+    if not args.quiet:
+        print(format_summary(summary))
+    failed = summary.fell or bool(summary.faults) or summary.error is not None
+    return 1 if failed else 0
+
+
+def runner_sinks_viewer(runner: Runner, viewer: Any, backend: SimBackend) -> None:
+    """Sync the viewer from a background thread at ~60 Hz (never from the control loop)."""
+    import threading
+    import time
+
+    def loop() -> None:
+        while viewer.is_running() and backend.lifecycle.value != "closed":
+            with backend._lock:
+                viewer.sync()
+            time.sleep(1 / 60)
+
+    threading.Thread(target=loop, name="viewer", daemon=True).start()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Clocks of the PD loop: lockstep sim time, or absolute wall-clock deadlines.
+
+`SimClock` drives a lockstep backend: `wait_next()` advances physics by exactly one PD period,
+so a run is deterministic and as fast as the CPU allows. `WallClock` sleeps to absolute
+deadlines from `perf_counter_ns` (no drift: deadline k is start + k * period) and counts
+overruns; a late tick is not repeated, the schedule skips to the next free deadline.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Protocol
+
+from hal.backend import LockstepBackend
+
+
+class Clock(Protocol):
+    period: float
+    """PD period [s]."""
+
+    def start(self) -> None: ...
+
+    def now(self) -> float:
+        """Seconds since `start` (sim time for `SimClock`)."""
+        ...
+
+    def wait_next(self) -> None:
+        """Block until the next tick is due (or advance the sim to it)."""
+
+    @property
+    def overruns(self) -> int: ...
+
+
+class SimClock:
+    """Lockstep: each tick advances the backend by one period."""
+
+    def __init__(self, backend: LockstepBackend, period: float = 0.005) -> None:
+        self.backend = backend
+        self.period = period
+        self._ticks = 0
+
+    def start(self) -> None:
+        self._ticks = 0
+
+    def now(self) -> float:
+        return self._ticks * self.period
+
+    def wait_next(self) -> None:
+        self.backend.advance(self.period)
+        self._ticks += 1
+
+    @property
+    def overruns(self) -> int:
+        return 0
+
+
+class WallClock:
+    """Absolute deadlines; sleeps coarse, then spins the last `spin_s`."""
+
+    def __init__(self, period: float = 0.005, spin_s: float = 0.0003) -> None:
+        self.period = period
+        self._period_ns = round(period * 1e9)
+        self._spin_ns = round(spin_s * 1e9)
+        self._t0 = 0
+        self._k = 0
+        self._overruns = 0
+        self.max_lateness = 0.0
+        """Largest lateness of a deadline that was missed [s]."""
+
+    def start(self) -> None:
+        self._t0 = time.perf_counter_ns()
+        self._k = 0
+        self._overruns = 0
+
+    def now(self) -> float:
+        return (time.perf_counter_ns() - self._t0) * 1e-9
+
+    def wait_next(self) -> None:
+        self._k += 1
+        deadline = self._t0 + self._k * self._period_ns
+        now = time.perf_counter_ns()
+        if now > deadline:
+            self._overruns += 1
+            self.max_lateness = max(self.max_lateness, (now - deadline) * 1e-9)
+            # Skip the missed deadlines: the next tick starts at the next future slot.
+            self._k += (now - deadline) // self._period_ns
+            return
+        sleep_ns = deadline - now - self._spin_ns
+        if sleep_ns > 0:
+            time.sleep(sleep_ns * 1e-9)
+        while time.perf_counter_ns() < deadline:
+            pass
+
+    @property
+    def overruns(self) -> int:
+        return self._overruns
