@@ -35,6 +35,8 @@ class SimTruth:
     """Contact force of the floor on each foot ("left", "right") [N]."""
     foot_pos: dict[str, FloatArray]
     """Sole site position of each foot [m]."""
+    foot_tilt: dict[str, float]
+    """Angle between each sole's normal and world up [rad] (0 = flat)."""
     hand_force: dict[str, FloatArray]
     """Contact force of any surface on each hand [N]."""
     hand_contact: dict[str, str | None]
@@ -100,6 +102,9 @@ class TruthProbe:
             com=data.subtree_com[1].copy(),
             foot_force=foot,
             foot_pos={s: data.site_xpos[i].copy() for s, i in self.foot_site.items()},
+            foot_tilt={
+                s: float(np.arccos(np.clip(data.site_xmat[i][8], -1.0, 1.0))) for s, i in self.foot_site.items()
+            },
             hand_force=hand,
             hand_contact=hand_contact,
             zmp=zmp,
