@@ -396,7 +396,8 @@ class Runner:
             self._activate_requested = False
             self._enter(Mode.ACTIVE, state)
 
-        control_tick = (self.tick % cfg.control_decimation) == 0
+        # The 50 Hz phase is aligned to the mode change, so a controller runs on its first tick.
+        control_tick = ((self.tick - self._mode_since) % cfg.control_decimation) == 0
         if self.mode is Mode.RAMP:
             alpha = smoothstep((self.tick - self._mode_since) * cfg.pd_period / cfg.ramp_duration)
             assert self._ramp_start_q is not None

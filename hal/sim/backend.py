@@ -215,8 +215,15 @@ class SimBackend:
         yaw = self.config.initial_yaw
         quat = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
         d.qpos[self._qadr] = q
-        d.qpos[3:7] = quat
+        d.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
         d.qpos[0:3] = 0.0
+        mujoco.mj_kinematics(m, d)
+        # Orient the base so the left sole is flat and faces `yaw` (the pose's legs may not
+        # be exactly flat-footed: the default stand tilts the soles by 6 mrad).
+        base_R_sole = d.site_xmat[self._foot_sites[0]].reshape(3, 3)
+        world_R_sole = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+        mujoco.mju_mat2Quat(quat, (world_R_sole @ base_R_sole.T).flatten())
+        d.qpos[3:7] = quat
         mujoco.mj_kinematics(m, d)
         # Place the foot midpoint at the requested xy and the lowest foot point on the floor.
         foot_mid = 0.5 * (d.site_xpos[self._foot_sites[0]] + d.site_xpos[self._foot_sites[1]])
