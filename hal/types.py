@@ -18,7 +18,7 @@ FloatArray = NDArray[np.float64]
 
 
 def _frozen(arr: object, shape: tuple[int, ...], name: str, dtype: type = np.float64) -> NDArray:
-    a = np.array(arr, dtype=dtype)  # copy: callers keep ownership of their buffers
+    a: NDArray = np.array(arr, dtype=dtype)  # copy: callers keep ownership of their buffers
     if a.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, found {a.shape}")
     a.flags.writeable = False
@@ -82,9 +82,7 @@ class RobotState:
             ("imu_acc", (3,)),
         ):
             object.__setattr__(self, name, _frozen(getattr(self, name), shape, f"RobotState.{name}"))
-        object.__setattr__(
-            self, "motor_error", _frozen(self.motor_error, (n,), "RobotState.motor_error", np.uint32)
-        )
+        object.__setattr__(self, "motor_error", _frozen(self.motor_error, (n,), "RobotState.motor_error", np.uint32))
 
     def is_finite(self) -> bool:
         """True when every float field (and the wrench, if any) is finite.

@@ -126,6 +126,8 @@ class HoldController:
         tau = self._feedforward(self.pose, state.imu_quat) if self.hold_gains.feedforward else None
         if self._last is not None and self._last[0] is tau:
             return self._last[1]  # nothing changed: the same targets object (PD layer reuses it)
-        targets = JointTargets(q=self.pose, kp=self.kp, kd=self.kd, tau_ff=tau if tau is not None else np.zeros(len(self.pose)))
+        targets = JointTargets(
+            q=self.pose, kp=self.kp, kd=self.kd, tau_ff=tau if tau is not None else np.zeros(len(self.pose))
+        )
         self._last = (tau, targets)
         return targets

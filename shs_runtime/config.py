@@ -45,7 +45,9 @@ def load_config(cls: type[T], path: str | Path) -> T:
 def from_dict(cls: type[T], data: Any, source: str = "<config>", prefix: str = "") -> T:
     """Build dataclass `cls` from `data`, validating every key (see module docstring)."""
     if not isinstance(data, dict):
-        raise ConfigError("expected a mapping", source=source, key=prefix or None, found=type(data).__name__)
+        raise ConfigError(
+            "expected a mapping", source=source, key=prefix.rstrip(".") or None, found=type(data).__name__
+        )
     hints = get_type_hints(cls)
     known = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(known))
@@ -70,7 +72,19 @@ def from_dict(cls: type[T], data: Any, source: str = "<config>", prefix: str = "
         raise ConfigError(str(exc), source=source, key=prefix.rstrip(".") or None) from exc
     validate = getattr(obj, "validate", None)
     if callable(validate):
-        validate(source)
+        try:
+            validate(source)
+        except ConfigError as exc:
+            if not prefix or (exc.key or "").startswith(prefix):
+                raise
+            # Qualify the key with the nesting path so the user finds it in the file.
+            raise ConfigError(
+                exc.message,
+                source=exc.source,
+                key=f"{prefix}{exc.key}" if exc.key else prefix.rstrip("."),
+                expected=exc.expected,
+                found=exc.found,
+            ) from exc
     return obj
 
 

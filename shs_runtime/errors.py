@@ -33,6 +33,7 @@ class ConfigError(ShsError):
         expected: object = None,
         found: object = None,
     ) -> None:
+        self.message = message
         self.source = source
         self.key = key
         self.expected = expected

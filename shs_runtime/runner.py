@@ -286,12 +286,12 @@ class Runner:
                     compute_s=compute_prev,
                     safety_level=self.supervisor.latched.name.lower(),
                 )
-                for s in self._sinks:
-                    s.publish(record)
+                for sink in self._sinks:
+                    sink.publish(record)
                 compute_prev = (time.perf_counter_ns() - t_start) * 1e-9
                 self.tick_stats.add(compute_prev)
-                for s in self._inline:
-                    s.publish(record)
+                for inline in self._inline:
+                    inline.publish(record)
                 self._monitor(state)
                 self._mode_ticks[self.mode.value] += 1
                 self.tick += 1
@@ -306,8 +306,8 @@ class Runner:
             self._finish()
             raise
         finally:
-            for sig, h in prev_handlers.items():
-                signal.signal(sig, h)
+            for signum, handler in prev_handlers.items():
+                signal.signal(signum, handler)
         self._finish()
         return self._summary(time.perf_counter() - wall0, error)
 
@@ -333,10 +333,10 @@ class Runner:
             self.supervisor.trip(self.tick, "runner", Level.DAMP, f"while damping at exit: {exc}")
         finally:
             self.backend.close()
-            for s in self._sinks:
-                s.close()
-            for s in self._inline:
-                s.close()
+            for sink in self._sinks:
+                sink.close()
+            for inline in self._inline:
+                inline.close()
 
     def _check_engage(self, state: RobotState) -> None:
         cfg = self.config

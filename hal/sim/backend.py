@@ -103,7 +103,7 @@ def initial_joint_positions(desc: RobotDescription, cfg: SimConfig) -> FloatArra
     q = desc.keyframe_q("knees_bent_stand")
     if cfg.initial_pose == "arms_down":
         for side in ("left", "right"):
-            q[desc.joint_indices(desc.arm_joints(side))] = 0.0  # type: ignore[arg-type]
+            q[desc.joint_indices(desc.arm_joints(side))] = 0.0
     if cfg.initial_joint_offset:
         q = q + np.asarray(cfg.initial_joint_offset)
     return np.clip(q, desc.q_lower, desc.q_upper)
@@ -222,8 +222,10 @@ class SimBackend:
         # be exactly flat-footed: the default stand tilts the soles by 6 mrad).
         base_R_sole = d.site_xmat[self._foot_sites[0]].reshape(3, 3)
         world_R_sole = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
-        mujoco.mju_mat2Quat(quat, (world_R_sole @ base_R_sole.T).flatten())
-        d.qpos[3:7] = quat
+        flat = np.zeros(4)
+        mujoco.mju_mat2Quat(flat, (world_R_sole @ base_R_sole.T).flatten())
+        # Only a small levelling: a far-off (perturbed) pose keeps the base upright instead.
+        d.qpos[3:7] = flat if base_R_sole[2, 2] > np.cos(0.1) else quat
         mujoco.mj_kinematics(m, d)
         # Place the foot midpoint at the requested xy and the lowest foot point on the floor.
         foot_mid = 0.5 * (d.site_xpos[self._foot_sites[0]] + d.site_xpos[self._foot_sites[1]])

@@ -13,6 +13,7 @@ full inertial, so masses, CoM and every original body pose are unchanged.
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -281,9 +282,11 @@ def _parse_body(raw: dict[str, Any], src: str) -> Body:
         elif rj["type"] == "hinge":
             if np.linalg.norm(np.asarray(rj.get("pos", [0, 0, 0]))) > 0:
                 raise ConfigError("hinge joints must sit at the body origin", source=where, key="pos")
-            joint = Joint(name=rj["name"], axis=_vec(rj, "axis", 3, where), range=tuple(rj["range"]))  # type: ignore[arg-type]
+            joint = Joint(name=rj["name"], axis=_vec(rj, "axis", 3, where), range=tuple(rj["range"]))
         else:
-            raise ConfigError("unsupported joint type", source=where, key="type", expected="hinge|free", found=rj["type"])
+            raise ConfigError(
+                "unsupported joint type", source=where, key="type", expected="hinge|free", found=rj["type"]
+            )
     geoms = tuple(
         Geom(
             name=g["name"],
@@ -325,11 +328,12 @@ def _split_hands(bodies: list[Body]) -> list[Body]:
             for g in body.geoms
             if "hand" in g.name
         )
-        hand_sites = tuple(
+        palm_sites = [
             Site(name=s.name, pos=s.pos - HAND_FLANGE_OFFSET_M, quat_wxyz=s.quat_wxyz)
             for s in body.sites
             if "palm" in s.name
-        ) + (Site(name=f"{side}_wrist_ft", pos=np.zeros(3), quat_wxyz=identity),)
+        ]
+        hand_sites = (*palm_sites, Site(name=f"{side}_wrist_ft", pos=np.zeros(3), quat_wxyz=identity))
         out.append(
             Body(
                 name=body.name,
@@ -426,12 +430,7 @@ def load_description(path: str | Path | None = None) -> RobotDescription:
     )
 
 
-_DEFAULT: RobotDescription | None = None
-
-
+@functools.cache
 def default_description() -> RobotDescription:
-    """The bundled G1 description, loaded once per process."""
-    global _DEFAULT
-    if _DEFAULT is None:
-        _DEFAULT = load_description()
-    return _DEFAULT
+    """The bundled G1 description, loaded once per process (it is immutable)."""
+    return load_description()

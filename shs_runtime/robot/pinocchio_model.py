@@ -67,13 +67,9 @@ def build_pinocchio_model(desc: RobotDescription) -> pin.Model:
             jid = parent_joint
             body_in_joint = origin
         if body.inertial is not None:
-            inertia = pin.Inertia(
-                body.inertial.mass, body.inertial.pos, body.inertial.inertia_matrix()
-            )
+            inertia = pin.Inertia(body.inertial.mass, body.inertial.pos, body.inertial.inertia_matrix())
             model.appendBodyToJoint(jid, inertia, body_in_joint)
-        fid = model.addFrame(
-            pin.Frame(body.name, jid, parent_frame, body_in_joint, pin.FrameType.BODY), False
-        )
+        fid = model.addFrame(pin.Frame(body.name, jid, parent_frame, body_in_joint, pin.FrameType.BODY), False)
         for s in body.sites:
             model.addFrame(
                 pin.Frame(s.name, jid, fid, body_in_joint * _se3(s.pos, s.quat_wxyz), pin.FrameType.OP_FRAME),
@@ -169,7 +165,9 @@ class RobotKinematics:
         return float(pin.computeTotalMass(self.model))
 
 
-def mujoco_qpos(joint_q: NDArray[np.float64], base_pos: NDArray[np.float64], base_quat_wxyz: NDArray[np.float64]) -> NDArray[np.float64]:
+def mujoco_qpos(
+    joint_q: NDArray[np.float64], base_pos: NDArray[np.float64], base_quat_wxyz: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """MuJoCo qpos (free joint first, then hinges in tree order = motor order)."""
     assert joint_q.shape == (NUM_JOINTS,)
     return np.concatenate([base_pos, base_quat_wxyz, joint_q])

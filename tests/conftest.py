@@ -1,0 +1,18 @@
+"""Shared fixtures: the robot description and kinematics are built once per session."""
+
+from __future__ import annotations
+
+import pytest
+
+from shs_runtime.robot.description import RobotDescription, default_description
+from shs_runtime.robot.pinocchio_model import RobotKinematics
+
+
+@pytest.fixture(scope="session")
+def desc() -> RobotDescription:
+    return default_description()
+
+
+@pytest.fixture(scope="session")
+def kin(desc: RobotDescription) -> RobotKinematics:
+    return RobotKinematics.build(desc)
