@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
 from hal.types import RobotState
@@ -58,9 +59,19 @@ class HoldGains:
         return desc.reference_kp * scale, desc.reference_kd * np.sqrt(scale) * self.kd_scale
 
 
-def standing_feedforward(kin: RobotKinematics, q: FloatArray, imu_quat: FloatArray) -> FloatArray:
-    """Quasi-static torques for standing at joints `q` with base attitude `imu_quat` [Nm]."""
-    q_pin = kin.pin_q(q, np.zeros(3), imu_quat)
+def standing_feedforward(kin: RobotKinematics, q: FloatArray) -> FloatArray:
+    """Quasi-static torques for standing flat-footed at joints `q` [Nm].
+
+    The base attitude is the one that puts the soles flat on the floor (the standing
+    constraint), not the measured one: the torques then depend on the target pose only, are
+    noise-free and computed once per pose; attitude errors are the PD terms' job.
+    """
+    q_pin = kin.pin_q(q, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+    kin.forward(q_pin)
+    base_R_sole = kin.frame_pose("left_foot").rotation
+    world_R_base = base_R_sole.T  # sole frame aligned with the world (yaw irrelevant here)
+    quat_xyzw = pin.Quaternion(world_R_base).coeffs()
+    q_pin[3:7] = quat_xyzw
     return solve_standing_statics(kin, q_pin).tau
 
 
@@ -87,12 +98,10 @@ class HoldController:
         self.pose = np.array(pose if pose is not None else self.desc.keyframe_q("knees_bent_stand"))
         self.hold_gains = gains or HoldGains()
         self.kp, self.kd = self.hold_gains.gains(self.desc)
-        self._ff_key: tuple[FloatArray, FloatArray] | None = None
+        self._ff_pose: FloatArray | None = None
         self._ff: FloatArray = np.zeros(len(self.pose))
         self._last: tuple[FloatArray | None, JointTargets] | None = None
 
-    #: Recompute the feedforward when gravity in the pelvis frame moved more than this [rad].
-    FF_ATTITUDE_TOL = 0.01
 
     def reset(self, state: RobotState, context: ControllerContext) -> None:
         del state, context  # a pose hold has no history
@@ -106,24 +115,20 @@ class HoldController:
         """
         tau = np.zeros(len(q_d))
         if self.hold_gains.feedforward and ff_weight > 0:
-            tau = ff_weight * self._feedforward(self.pose, state.imu_quat)
+            tau = ff_weight * self._feedforward(self.pose)
         return JointTargets(q=q_d, kp=self.kp, kd=self.kd, tau_ff=tau)
 
-    def _feedforward(self, q_d: FloatArray, imu_quat: FloatArray) -> FloatArray:
-        # Evaluated at the target pose (noise-free; the measured one differs by the PD error)
-        # and the measured attitude; cached while neither changes, so a steady hold is free.
-        g_b = projected_gravity(imu_quat)
-        if self._ff_key is not None:
-            q_prev, g_prev = self._ff_key
-            if np.array_equal(q_prev, q_d) and float(g_prev @ g_b) > np.cos(self.FF_ATTITUDE_TOL):
-                return self._ff
-        self._ff = standing_feedforward(self.kin, q_d, imu_quat)
-        self._ff_key = (np.array(q_d), g_b)
+    def _feedforward(self, q_d: FloatArray) -> FloatArray:
+        # Cached per pose: a steady hold (and the whole ramp, which blends this one) is free.
+        if self._ff_pose is None or not np.array_equal(self._ff_pose, q_d):
+            self._ff = standing_feedforward(self.kin, q_d)
+            self._ff_pose = np.array(q_d)
         return self._ff
 
     def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:
         del command
-        tau = self._feedforward(self.pose, state.imu_quat) if self.hold_gains.feedforward else None
+        del state
+        tau = self._feedforward(self.pose) if self.hold_gains.feedforward else None
         if self._last is not None and self._last[0] is tau:
             return self._last[1]  # nothing changed: the same targets object (PD layer reuses it)
         targets = JointTargets(
