@@ -196,7 +196,7 @@ def test_surfaces_can_be_removed_and_moved(sim):
     body = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, "task_surface")
     before = sim.model.body_pos[body].copy()
     sim.move_surface("task_surface", np.array([0.05, 0.0, 0.0]))
-    np.testing.assert_allclose(sim.model.body_pos[body], [*before, 0.05, 0, 0])
+    np.testing.assert_allclose(sim.model.body_pos[body], before + np.array([0.05, 0.0, 0.0]))
 
 
 def test_scene_geometry_is_configurable():
