@@ -40,8 +40,20 @@ class SurfaceConfig:
 
     def validate(self, source: str) -> None:
         n = np.asarray(self.normal)
-        require(bool(np.linalg.norm(n) > 0.5), "normal must be a non-zero vector", source=source, key="normal", found=self.normal)
-        require(min(self.size) > 0 and self.thickness > 0, "size and thickness must be positive", source=source, key="size", found=self.size)
+        require(
+            bool(np.linalg.norm(n) > 0.5),
+            "normal must be a non-zero vector",
+            source=source,
+            key="normal",
+            found=self.normal,
+        )
+        require(
+            min(self.size) > 0 and self.thickness > 0,
+            "size and thickness must be positive",
+            source=source,
+            key="size",
+            found=self.size,
+        )
         require(self.friction >= 0, "friction must be >= 0", source=source, key="friction", found=self.friction)
 
     def unit_normal(self) -> NDArray[np.float64]:
@@ -88,7 +100,9 @@ class ContactConfig:
     information and cost more than half the physics time."""
 
     def validate(self, source: str) -> None:
-        require(self.ground_friction > 0, "must be > 0", source=source, key="ground_friction", found=self.ground_friction)
+        require(
+            self.ground_friction > 0, "must be > 0", source=source, key="ground_friction", found=self.ground_friction
+        )
         require(self.solref[0] > 0, "time constant must be > 0", source=source, key="solref", found=self.solref)
         require(self.impratio >= 1, "must be >= 1", source=source, key="impratio", found=self.impratio)
 
@@ -104,6 +118,8 @@ class SceneConfig:
     """The hand carrying the F/T sensor and doing the task; the other one braces."""
     timestep: float = 0.001
     """Physics step [s] (the PD law is evaluated at every step, like a motor driver)."""
+    mesh_dir: str | None = None
+    """Optional directory of visual meshes named `<body>.stl|.obj` (visual only)."""
 
     def validate(self, source: str) -> None:
         require(0 < self.timestep <= 0.005, "must be in (0, 0.005]", source=source, key="timestep", found=self.timestep)
@@ -135,7 +151,7 @@ def add_surface(spec: mujoco.MjSpec, name: str, cfg: SurfaceConfig) -> None:
 
 def build_scene(desc: RobotDescription, cfg: SceneConfig) -> mujoco.MjSpec:
     """Robot + world + sensors as one MjSpec."""
-    spec = build_robot_spec(desc)
+    spec = build_robot_spec(desc, mesh_dir=cfg.mesh_dir)
     spec.option.timestep = cfg.timestep
     spec.option.gravity = [0.0, 0.0, -9.81]
     c = cfg.contact
@@ -173,13 +189,31 @@ def build_scene(desc: RobotDescription, cfg: SceneConfig) -> mujoco.MjSpec:
         for geom in spec.geoms:
             if geom.name == f"{side}_hand_collision":
                 geom.friction = [0.1, 0.005, 0.0001]
-    spec.worldbody.add_light(name="sun", pos=[0, 0, 3.0], dir=[0, 0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    spec.worldbody.add_light(
+        name="sun", pos=[0, 0, 3.0], dir=[0, 0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+    )
     spec.worldbody.add_camera(name="side", pos=[0.3, -2.2, 1.2], xyaxes=[1, 0, 0, 0, 0.3, 1])
 
-    spec.add_sensor(name="imu_quat", type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu_in_pelvis")
-    spec.add_sensor(name="imu_gyro", type=mujoco.mjtSensor.mjSENS_GYRO, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu_in_pelvis")
-    spec.add_sensor(name="imu_acc", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu_in_pelvis")
+    spec.add_sensor(
+        name="imu_quat",
+        type=mujoco.mjtSensor.mjSENS_FRAMEQUAT,
+        objtype=mujoco.mjtObj.mjOBJ_SITE,
+        objname="imu_in_pelvis",
+    )
+    spec.add_sensor(
+        name="imu_gyro", type=mujoco.mjtSensor.mjSENS_GYRO, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu_in_pelvis"
+    )
+    spec.add_sensor(
+        name="imu_acc",
+        type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
+        objtype=mujoco.mjtObj.mjOBJ_SITE,
+        objname="imu_in_pelvis",
+    )
     ft_site = f"{cfg.working_side}_wrist_ft"
-    spec.add_sensor(name="wrist_force", type=mujoco.mjtSensor.mjSENS_FORCE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=ft_site)
-    spec.add_sensor(name="wrist_torque", type=mujoco.mjtSensor.mjSENS_TORQUE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=ft_site)
+    spec.add_sensor(
+        name="wrist_force", type=mujoco.mjtSensor.mjSENS_FORCE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=ft_site
+    )
+    spec.add_sensor(
+        name="wrist_torque", type=mujoco.mjtSensor.mjSENS_TORQUE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=ft_site
+    )
     return spec

@@ -13,10 +13,13 @@ The bias gains are updated when the command's gains change (`set_pd_gains`).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from shs_runtime.errors import ConfigError
 from shs_runtime.robot.description import RobotDescription
 
 _GEOM_TYPES = {
@@ -35,8 +38,49 @@ def actuator_name(joint: str) -> str:
     return joint.removesuffix("_joint") + "_motor"
 
 
-def build_robot_spec(desc: RobotDescription, *, base_name: str = "floating_base_joint") -> mujoco.MjSpec:
-    """Return an MjSpec containing only the robot (no floor, no options beyond defaults)."""
+MESH_SUFFIXES = (".stl", ".STL", ".obj", ".OBJ")
+
+
+def find_visual_meshes(desc: RobotDescription, mesh_dir: Path) -> dict[str, Path]:
+    """Map body name -> mesh file `<body name>.stl|.obj` found in `mesh_dir`.
+
+    Raises:
+        ConfigError: the directory does not exist or holds no mesh for any body.
+    """
+    if not mesh_dir.is_dir():
+        raise ConfigError("mesh directory does not exist", source=str(mesh_dir), key="mesh_dir")
+    found: dict[str, Path] = {}
+    for body in desc.bodies:
+        for suffix in MESH_SUFFIXES:
+            path = mesh_dir / f"{body.name}{suffix}"
+            if path.is_file():
+                found[body.name] = path
+                break
+    if not found:
+        raise ConfigError(
+            "no visual mesh found for any body",
+            source=str(mesh_dir),
+            key="mesh_dir",
+            expected=f"files named <body>.stl or <body>.obj, e.g. {desc.bodies[0].name}.stl",
+        )
+    return found
+
+
+def build_robot_spec(
+    desc: RobotDescription,
+    *,
+    base_name: str = "floating_base_joint",
+    mesh_dir: str | Path | None = None,
+) -> mujoco.MjSpec:
+    """Return an MjSpec containing only the robot (no floor, no options beyond defaults).
+
+    Args:
+        desc: the robot description.
+        base_name: name of the free joint.
+        mesh_dir: optional directory of visual meshes named after the bodies (e.g. the
+            G1 meshes a user has). They are visual only: no collision, no inertia; bodies
+            without a mesh keep their collision primitives as visuals.
+    """
     spec = mujoco.MjSpec()
     spec.modelname = desc.name
     spec.compiler.degree = False  # joint ranges are in radians
@@ -46,6 +90,7 @@ def build_robot_spec(desc: RobotDescription, *, base_name: str = "floating_base_
     spec.compiler.boundmass = 0.0
     spec.compiler.boundinertia = 0.0
 
+    meshes = find_visual_meshes(desc, Path(mesh_dir)) if mesh_dir is not None else {}
     handles: dict[str, mujoco.MjsBody] = {"world": spec.worldbody}
     for body in desc.bodies:
         parent = handles[body.parent]
@@ -88,6 +133,18 @@ def build_robot_spec(desc: RobotDescription, *, base_name: str = "floating_base_
             )
         for s in body.sites:
             b.add_site(name=s.name, pos=s.pos, quat=s.quat_wxyz, size=[0.01, 0, 0])
+        if body.name in meshes:
+            spec.add_mesh(name=f"{body.name}_visual", file=str(meshes[body.name].resolve()))
+            b.add_geom(
+                name=f"{body.name}_visual",
+                type=mujoco.mjtGeom.mjGEOM_MESH,
+                meshname=f"{body.name}_visual",
+                contype=0,
+                conaffinity=0,
+                group=2,
+                density=0.0,
+                rgba=[0.8, 0.8, 0.82, 1.0],
+            )
         handles[body.name] = b
 
     for act in desc.actuators:
