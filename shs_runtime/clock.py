@@ -12,6 +12,7 @@ import time
 from typing import Protocol
 
 from hal.backend import LockstepBackend
+from shs_runtime.timing import TimingStats
 
 
 class Clock(Protocol):
@@ -66,6 +67,8 @@ class WallClock:
         self._overruns = 0
         self.max_lateness = 0.0
         """Largest lateness of a deadline that was missed [s]."""
+        self.jitter = TimingStats()
+        """Wake-up lateness after each deadline [s] (how late the loop actually resumed)."""
 
     def start(self) -> None:
         self._t0 = time.perf_counter_ns()
@@ -88,8 +91,10 @@ class WallClock:
         sleep_ns = deadline - now - self._spin_ns
         if sleep_ns > 0:
             time.sleep(sleep_ns * 1e-9)
-        while time.perf_counter_ns() < deadline:
-            pass
+        woke = time.perf_counter_ns()
+        while woke < deadline:
+            woke = time.perf_counter_ns()
+        self.jitter.add((woke - deadline) * 1e-9)
 
     @property
     def overruns(self) -> int:
