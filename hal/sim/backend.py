@@ -22,7 +22,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.backend import Capabilities, Lifecycle
+from hal.sim.faults import FaultInjector
 from hal.sim.scene import SUPPORT_SURFACE, TASK_SURFACE, SceneConfig, build_scene
+from hal.sim.thermal import MotorThermalModel, ThermalConfig
 from hal.sim.truth import SimTruth, TruthProbe
 from hal.types import JointCommand, RobotState, Wrench
 from shs_runtime.config import require
@@ -71,10 +73,14 @@ class SimConfig:
     """Foot midpoint at start, world frame [m]."""
     initial_yaw: float = 0.0
     """Heading at start [rad]."""
+    initial_pitch: float = 0.0
+    """Pelvis pitch at start [rad] (tests: a tilted start must be refused)."""
     initial_joint_offset: tuple[float, ...] = ()
     """Optional per-joint offsets added to the initial pose [rad] (29 values, motor order)."""
     ambient_temperature: float = 30.0
-    """Motor temperature reported by the sim [deg C] (the thermal model heats from here)."""
+    """Ambient temperature [deg C]: motors start here and the thermal model cools towards it."""
+    thermal: ThermalConfig = field(default_factory=ThermalConfig)
+    """Motor thermal model (casing and winding temperature per joint)."""
     seed: int = 0
     """Seed of the noise generator."""
 
@@ -118,7 +124,7 @@ class SimBackend:
         self._lifecycle = Lifecycle.UNCONFIGURED
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # re-entrant: fault injection calls the setters mid-tick
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._rng = np.random.default_rng(self.config.seed)
@@ -126,7 +132,14 @@ class SimBackend:
         self._cmd: JointCommand | None = None
         self._gains = (np.full(NUM_JOINTS, np.nan), np.full(NUM_JOINTS, np.nan))
         self._tick_ms = 0
+        self._n_ticks = 0
         self._n_sub = round(self.config.pd_period / self.config.scene.timestep)
+        self.thermal = MotorThermalModel(
+            self.desc, self.config.thermal, self.config.ambient_temperature, self.config.pd_period
+        )
+        """Motor thermal model; tests may set or heat motors through `faults` or directly."""
+        self.faults = FaultInjector(self)
+        """Fault injection (see `hal.sim.faults`); nothing is scheduled by default."""
         self._caps = Capabilities(
             name="sim", has_wrench=True, is_simulated=True, supports_lockstep=not self.config.realtime
         )
@@ -169,7 +182,7 @@ class SimBackend:
         if self._lifecycle in (Lifecycle.UNCONFIGURED, Lifecycle.CLOSED):
             raise BackendError(f"sim: read() in state {self._lifecycle.value}; open() first")
         with self._lock:
-            return self._history[0]
+            return self.faults.deliver(self._history[0], self._n_ticks)
 
     def write(self, command: JointCommand) -> None:
         if self._lifecycle is not Lifecycle.ACTIVE:
@@ -206,6 +219,19 @@ class SimBackend:
     def time(self) -> float:
         return float(self.data.time) if self.data is not None else 0.0
 
+    @property
+    def pd_tick(self) -> int:
+        """PD ticks advanced since `reset` (= the runner's tick in lockstep)."""
+        return self._n_ticks
+
+    def desc_joint(self, joint: int | str) -> int:
+        """Motor index of a joint given by index or name."""
+        if isinstance(joint, str):
+            return self.desc.joint_index(joint)
+        if not 0 <= joint < NUM_JOINTS:
+            raise BackendError(f"sim: joint index {joint} out of range 0..{NUM_JOINTS - 1}")
+        return joint
+
     def reset(self) -> None:
         """Put the robot back in its initial pose on the floor, at rest."""
         assert self.model is not None and self.data is not None
@@ -226,6 +252,13 @@ class SimBackend:
         mujoco.mju_mat2Quat(flat, (world_R_sole @ base_R_sole.T).flatten())
         # Only a small levelling: a far-off (perturbed) pose keeps the base upright instead.
         d.qpos[3:7] = flat if base_R_sole[2, 2] > np.cos(0.1) else quat
+        if self.config.initial_pitch:
+            # Pitch about the heading's y axis: world_R_base <- R_heading R_y(p) R_heading^T world_R_base.
+            p, h = self.config.initial_pitch, np.zeros(4)
+            mujoco.mju_mulQuat(h, quat, np.array([np.cos(p / 2), 0.0, np.sin(p / 2), 0.0]))
+            mujoco.mju_mulQuat(h, h, quat * np.array([1.0, -1.0, -1.0, -1.0]))
+            mujoco.mju_mulQuat(h, h, d.qpos[3:7].copy())
+            d.qpos[3:7] = h
         mujoco.mj_kinematics(m, d)
         # Place the foot midpoint at the requested xy and the lowest foot point on the floor.
         foot_mid = 0.5 * (d.site_xpos[self._foot_sites[0]] + d.site_xpos[self._foot_sites[1]])
@@ -236,9 +269,13 @@ class SimBackend:
         d.qpos[0:3] = [x0 - foot_mid[0], y0 - foot_mid[1], -lowest]
         mujoco.mj_forward(m, d)
         self._tick_ms = 0
+        self._n_ticks = 0
         self._cmd = None
         self._history.clear()
+        self.thermal.reset()
+        self.faults.on_tick(0)
         state = self._measure()
+        self.faults.record(0, state)
         for _ in range(self._history.maxlen or 1):
             self._history.append(state)
 
@@ -325,7 +362,15 @@ class SimBackend:
             self._apply_command()
             mujoco.mj_step(self.model, self.data, nstep=self._n_sub)
             self._tick_ms += round(self.config.pd_period * 1000)
-            self._history.append(self._measure())
+            self._n_ticks += 1
+            if self.config.thermal.enabled:
+                assert self.data is not None
+                self.thermal.step(self.data.actuator_force)
+            if self.faults.scheduled:
+                self.faults.on_tick(self._n_ticks)
+            state = self._measure()
+            self.faults.record(self._n_ticks, state)
+            self._history.append(state)
 
     def _measure(self) -> RobotState:
         m, d = self.model, self.data
@@ -345,7 +390,7 @@ class SimBackend:
             acc = acc + r.normal(0.0, nz.acc, 3)
             force = force + r.normal(0.0, nz.wrench_force, 3)
         stamp = float(d.time) if not self.config.realtime else time.monotonic()
-        temp = np.full((NUM_JOINTS, 2), self.config.ambient_temperature)
+        temp = self.thermal.reading(self.config.thermal.quantise)
         # MuJoCo's force sensor reports the force of the child (hand) side on the parent;
         # negate it so the wrench is the external load on the hand, in the sensor frame.
         wrench = Wrench(stamp=stamp, force=-force, torque=-sd[self._s_torque : self._s_torque + 3])
