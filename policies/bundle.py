@@ -1,0 +1,766 @@
+"""SHS dual-policy bundles: the manifest schema, the loader and its refusals.
+
+A bundle is a directory::
+
+    manifest.yaml   the contract (format version, robot, observation layout, joint orders,
+                    q0, action scale, kp/kd, normalisers, clip, rates, working side, provenance)
+    body.onnx       pi_b: o_t (1x143) -> a_b (1x22)   legs, waist, supporting arm
+    arm.onnx        pi_w: o_t (1x143) -> a_w (1x7)    working arm
+
+Each ONNX file may carry the contract in its ``metadata_props`` (see `METADATA_*`): the full
+manifest as JSON under ``shs.manifest`` plus flat keys for exporters that only stamp the joint
+order. With a manifest, every contract the ONNX files carry is cross-checked against it (two
+swapped joint names are refused); without one, the contract is read from ``body.onnx``.
+
+`load_bundle` refuses anything inconsistent before a session is created or the robot moves.
+Every refusal is a `BundleError` subclass naming the file, the key, and expected vs found.
+All per-joint quantities are mapped by name into the runtime's motor order here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import onnx
+from numpy.typing import NDArray
+
+from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, layout_signature
+from shs_runtime.config import from_dict, load_yaml, to_dict
+from shs_runtime.errors import ConfigError, ShsError
+from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
+from shs_runtime.wbkr import KeypointFrames
+
+FloatArray = NDArray[np.float64]
+
+BUNDLE_FORMAT = "shs-policy-bundle"
+FORMAT_VERSIONS = (1,)
+"""Bundle format versions this runtime reads."""
+MANIFEST_FILE = "manifest.yaml"
+MIN_OPSET = 13
+MAX_OPSET = int(onnx.defs.onnx_opset_version())
+ACTOR_DIMS = {"arm": 7, "body": 22}
+"""Action size per actor: the working arm (a_w) and legs + waist + supporting arm (a_b)."""
+
+METADATA_MANIFEST = "shs.manifest"
+"""metadata_props key: the full manifest as JSON (same schema as manifest.yaml)."""
+METADATA_ACTOR = "shs.actor"
+"""metadata_props key: "arm" or "body"."""
+METADATA_JOINTS = "shs.joint_names"
+"""metadata_props key: the actor's action joint names, comma-separated, in output order."""
+METADATA_OBS_JOINTS = "shs.observation_joint_names"
+"""metadata_props key: observation joint order (q - q0 and dq), comma-separated."""
+METADATA_LAYOUT = "shs.observation_layout"
+"""metadata_props key: observation layout name (``shs-143``)."""
+METADATA_WORKING_SIDE = "shs.working_side"
+
+
+# ---------------------------------------------------------------------------------------
+# errors
+# ---------------------------------------------------------------------------------------
+class BundleError(ConfigError):
+    """A policy bundle is refused. Carries `source` (file), `key`, `expected`, `found`."""
+
+
+class BundleFileError(BundleError):
+    """A bundle file is missing, unreadable or not a valid ONNX model."""
+
+
+class ManifestError(BundleError):
+    """The manifest does not follow the schema, or a value is out of range."""
+
+
+class JointNamesError(BundleError):
+    """Joint names are not on the robot, duplicated, of the wrong count or wrong partition."""
+
+
+class ContractMismatchError(BundleError):
+    """The manifest and an ONNX file's metadata_props disagree (e.g. two joints swapped)."""
+
+
+class OnnxSignatureError(BundleError):
+    """An ONNX graph's inputs, outputs or opset do not match the contract."""
+
+
+class ObservationSizeError(OnnxSignatureError):
+    """The observation size or layout differs from SHS-143."""
+
+
+class DtypeError(OnnxSignatureError):
+    """An ONNX input or output is not float32."""
+
+
+class NormalizerError(BundleError):
+    """An observation normaliser has the wrong size or non-finite / non-positive values."""
+
+
+class PolicyOutputError(ShsError):
+    """A policy produced an action of the wrong shape or a non-finite value."""
+
+
+# ---------------------------------------------------------------------------------------
+# manifest schema
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class NormalizerSpec:
+    """Observation normaliser of one actor: ``o_n = clip((o - mean) / std, -clip, clip)``."""
+
+    kind: Literal["mean_std", "baked", "identity"] = "mean_std"
+    """``mean_std``: the runtime normalises with `mean` and `std`; ``baked``: the ONNX graph
+    normalises (the runtime feeds raw o_t); ``identity``: trained without normalisation."""
+    mean: tuple[float, ...] = ()
+    """Per-element mean (143) in observation units; only for ``mean_std``."""
+    std: tuple[float, ...] = ()
+    """Per-element standard deviation (143), > 0; only for ``mean_std``."""
+    clip: float | None = None
+    """Clip of the normalised observation (None: no clip)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActorSpec:
+    """One actor's ONNX file, tensor names, action joints and normaliser."""
+
+    file: str
+    """ONNX file, relative to the bundle directory."""
+    input_name: str = "obs"
+    output_name: str = "actions"
+    joint_names: tuple[str, ...]
+    """Joints of the actor's output, in output order."""
+    normalizer: NormalizerSpec = field(default_factory=NormalizerSpec)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActorsSpec:
+    body: ActorSpec
+    """pi_b: legs, waist and supporting arm (22)."""
+    arm: ActorSpec
+    """pi_w: the working arm (7)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SliceSpec:
+    name: str
+    size: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObservationSpec:
+    """What the actors observe."""
+
+    layout: str = LAYOUT_NAME
+    size: int = OBS_SIZE
+    slices: tuple[SliceSpec, ...] = ()
+    """Optional explicit (name, size) list; if given it must equal the runtime's table."""
+    joint_names: tuple[str, ...]
+    """Joint order of the q - q0 and dq slices (29 names)."""
+    wbkr_frames: KeypointFrames = field(default_factory=KeypointFrames)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActionSpec:
+    """Mapping of the combined action a_t to joint-position targets: q* = q0 + scale * a_t."""
+
+    q0: dict[str, float]
+    """Default posture per joint name [rad] (all 29)."""
+    scale: float | dict[str, float]
+    """Action scale [rad per action unit]: one value, or per joint name (all 29)."""
+    kp: dict[str, float]
+    """PD stiffness per joint name [Nm/rad] (all 29)."""
+    kd: dict[str, float]
+    """PD damping per joint name [Nm s/rad] (all 29)."""
+    clip: float | None = None
+    """|a| is clipped to this before mapping and feedback (None: no clip)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RatesSpec:
+    policy_hz: float = 50.0
+    """Rate the actors were trained at [Hz]."""
+    pd_hz: float = 200.0
+    """PD (command) rate [Hz]."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Manifest:
+    """The bundle contract (``manifest.yaml``)."""
+
+    format: str = BUNDLE_FORMAT
+    version: int = 1
+    name: str = ""
+    robot: str
+    """Robot description name the policies were trained for."""
+    working_side: Side = "right"
+    rates: RatesSpec = field(default_factory=RatesSpec)
+    observation: ObservationSpec
+    actors: ActorsSpec
+    action: ActionSpec
+    provenance: dict[str, Any] = field(default_factory=dict)
+    """How the bundle was made (trainer, commit, date, notes...): free-form, reported only."""
+
+
+# ---------------------------------------------------------------------------------------
+# the loaded bundle
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class OnnxInfo:
+    """What the loader read from one ONNX file."""
+
+    path: Path
+    sha256: str
+    opset: int
+    ir_version: int
+    producer: str
+    input_name: str
+    input_shape: tuple[int | str, ...]
+    output_name: str
+    output_shape: tuple[int | str, ...]
+    metadata: dict[str, str]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicyBundle:
+    """A validated bundle, with every per-joint quantity resolved to motor order."""
+
+    path: Path
+    manifest: Manifest
+    contract_source: str
+    """Where the contract was read: the manifest file, or an ONNX file's metadata_props."""
+    onnx: dict[str, OnnxInfo]
+    """Per actor ("arm", "body")."""
+    action_joint_idx: NDArray[np.intp]
+    """Motor index of each element of a_t = [a_w, a_b] (29,)."""
+    obs_joint_idx: NDArray[np.intp]
+    """Motor index of each joint in the observation order (29,)."""
+    q0: FloatArray
+    """Default posture [rad], motor order."""
+    action_scale: FloatArray
+    """Action scale [rad], motor order."""
+    kp: FloatArray
+    """[Nm/rad], motor order."""
+    kd: FloatArray
+    """[Nm s/rad], motor order."""
+    notes: tuple[str, ...] = ()
+    """Non-fatal observations of the loader (e.g. an ONNX file without a contract)."""
+
+    @property
+    def working_side(self) -> Side:
+        return self.manifest.working_side
+
+    @property
+    def policy_dt(self) -> float:
+        """Policy period [s]."""
+        return 1.0 / self.manifest.rates.policy_hz
+
+    def actor_path(self, actor: str) -> Path:
+        return self.onnx[actor].path
+
+    def normalizer(self, actor: str) -> tuple[FloatArray, FloatArray, float | None] | None:
+        """(mean, std, clip) for a ``mean_std`` actor, else None (the graph sees raw o_t)."""
+        n = getattr(self.manifest.actors, actor).normalizer
+        if n.kind != "mean_std":
+            return None
+        return np.array(n.mean), np.array(n.std), n.clip
+
+
+# ---------------------------------------------------------------------------------------
+# loading
+# ---------------------------------------------------------------------------------------
+def load_bundle(path: str | Path, desc: RobotDescription | None = None) -> PolicyBundle:
+    """Load and validate a bundle directory.
+
+    Args:
+        path: the bundle directory (``manifest.yaml``, ``body.onnx``, ``arm.onnx``).
+        desc: robot description to check names against (default: the bundled G1).
+
+    Raises:
+        BundleError: a subclass naming the file, the key, and expected vs found.
+    """
+    desc = desc or default_description()
+    root = Path(path)
+    if not root.is_dir():
+        raise BundleFileError(
+            "bundle directory not found", source=str(root), expected="a directory", found=str(root)
+        )
+    mpath = root / MANIFEST_FILE
+    notes: list[str] = []
+    if mpath.is_file():
+        manifest = parse_manifest(load_yaml(mpath), str(mpath))
+        contract_source = str(mpath)
+    else:
+        body_file = root / "body.onnx"
+        if not body_file.is_file():
+            raise BundleFileError(
+                f"no {MANIFEST_FILE} and no body.onnx to read the contract from",
+                source=str(root),
+                key=MANIFEST_FILE,
+                expected="manifest.yaml, or body.onnx with shs.manifest metadata",
+                found=sorted(p.name for p in root.iterdir()),
+            )
+        meta = _metadata(_load_onnx(body_file, "body.onnx"))
+        contract_source = f"{body_file} metadata_props['{METADATA_MANIFEST}']"
+        if METADATA_MANIFEST not in meta:
+            raise BundleFileError(
+                f"no {MANIFEST_FILE} and body.onnx carries no contract",
+                source=str(body_file),
+                key=f"metadata_props.{METADATA_MANIFEST}",
+                expected="the manifest as JSON",
+                found=sorted(meta),
+            )
+        manifest = parse_manifest(_json(meta[METADATA_MANIFEST], contract_source), contract_source)
+        notes.append(f"contract read from {contract_source} (no {MANIFEST_FILE})")
+    src = contract_source
+    _check_manifest(manifest, desc, src)
+
+    infos: dict[str, OnnxInfo] = {}
+    for actor in ("body", "arm"):
+        spec: ActorSpec = getattr(manifest.actors, actor)
+        infos[actor] = _check_onnx(root, actor, spec, manifest, src=src, notes=notes)
+
+    names = desc.joint_names
+    action_names = manifest.actors.arm.joint_names + manifest.actors.body.joint_names
+    a = manifest.action
+    return PolicyBundle(
+        path=root,
+        manifest=manifest,
+        contract_source=contract_source,
+        onnx=infos,
+        action_joint_idx=desc.joint_indices(action_names),
+        obs_joint_idx=desc.joint_indices(manifest.observation.joint_names),
+        q0=np.array([a.q0[n] for n in names]),
+        action_scale=np.array(
+            [a.scale if isinstance(a.scale, float) else a.scale[n] for n in names]
+        ),
+        kp=np.array([a.kp[n] for n in names]),
+        kd=np.array([a.kd[n] for n in names]),
+        notes=tuple(notes),
+    )
+
+
+def parse_manifest(data: Any, source: str) -> Manifest:
+    """Schema check: build the `Manifest` dataclass; errors name the key (`ManifestError`)."""
+    if isinstance(data, dict):
+        fmt = data.get("format")
+        if fmt != BUNDLE_FORMAT:
+            raise ManifestError("not an SHS policy bundle manifest", source=source, key="format",
+                                expected=BUNDLE_FORMAT, found=fmt)
+        ver = data.get("version")
+        if ver not in FORMAT_VERSIONS:
+            raise ManifestError(
+                "unsupported bundle format version", source=source, key="version",
+                expected=f"one of {list(FORMAT_VERSIONS)}", found=ver,
+            )
+    try:
+        return from_dict(Manifest, data, source=source)
+    except BundleError:
+        raise
+    except ConfigError as exc:
+        raise ManifestError(_bare(exc), source=source, key=exc.key, expected=exc.expected,
+                            found=exc.found) from exc
+
+
+def manifest_to_dict(manifest: Manifest) -> dict[str, Any]:
+    """Plain-data form of a manifest (the YAML / ``shs.manifest`` JSON document)."""
+    out: dict[str, Any] = to_dict(manifest)
+    return out
+
+
+def _bare(exc: ConfigError) -> str:
+    # ConfigError's text starts with "source: key 'k': message (expected...)"; keep the message.
+    text = str(exc)
+    for part in (f"{exc.source}: " if exc.source else "", f"key '{exc.key}': " if exc.key else ""):
+        text = text.removeprefix(part)
+    return text.split(" (expected")[0].split(" (found")[0]
+
+
+def _json(text: str, source: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"invalid JSON: {exc}", source=source) from exc
+
+
+def _check_names(
+    names: tuple[str, ...],
+    desc: RobotDescription,
+    source: str,
+    key: str,
+    *,
+    count: int,
+    allowed: tuple[str, ...] | None = None,
+    what: str = "",
+) -> None:
+    valid = set(desc.joint_names)
+    for i, n in enumerate(names):
+        if n not in valid:
+            raise JointNamesError(
+                f"joint '{n}' is not on the robot {desc.name}. Available joints: "
+                + ", ".join(desc.joint_names),
+                source=source, key=f"{key}[{i}]", expected="a robot joint name", found=n,
+            )
+    seen: dict[str, int] = {}
+    for i, n in enumerate(names):
+        if n in seen:
+            raise JointNamesError(
+                f"duplicate joint name (also at [{seen[n]}])",
+                source=source, key=f"{key}[{i}]", expected="each joint once", found=n,
+            )
+        seen[n] = i
+    if len(names) != count:
+        missing = [n for n in (allowed or desc.joint_names) if n not in seen]
+        raise JointNamesError(
+            f"wrong number of joints (missing: {', '.join(missing) or 'none'})",
+            source=source, key=key, expected=f"{count} names{what}", found=len(names),
+        )
+    if allowed is not None:
+        for i, n in enumerate(names):
+            if n not in allowed:
+                raise JointNamesError(
+                    f"joint does not belong to this actor{what}",
+                    source=source, key=f"{key}[{i}]", expected=f"one of {list(allowed)}", found=n,
+                )
+
+
+def _per_joint(
+    value: dict[str, float], desc: RobotDescription, source: str, key: str
+) -> None:
+    names = set(desc.joint_names)
+    for n, v in value.items():
+        if n not in names:
+            raise JointNamesError(
+                f"joint '{n}' is not on the robot {desc.name}. Available joints: "
+                + ", ".join(desc.joint_names),
+                source=source, key=f"{key}.{n}", expected="a robot joint name", found=n,
+            )
+        if not math.isfinite(v):
+            raise ManifestError("not finite", source=source, key=f"{key}.{n}",
+                                expected="a finite number", found=v)
+    missing = [n for n in desc.joint_names if n not in value]
+    if missing:
+        raise JointNamesError(
+            f"missing joint(s): {', '.join(missing)}",
+            source=source, key=key, expected=f"all {NUM_JOINTS} joints", found=f"{len(value)} joints",
+        )
+
+
+def _check_manifest(m: Manifest, desc: RobotDescription, src: str) -> None:
+    """Semantic checks of a parsed manifest against the runtime and the robot."""
+    if m.robot != desc.name:
+        raise ManifestError("bundle is for another robot", source=src, key="robot",
+                            expected=desc.name, found=m.robot)
+    r = m.rates
+    if not (r.policy_hz > 0 and r.pd_hz > 0):
+        raise ManifestError("rates must be > 0", source=src, key="rates",
+                            expected="policy_hz > 0 and pd_hz > 0", found=to_dict(r))
+    ratio = r.pd_hz / r.policy_hz
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise ManifestError("pd_hz must be a whole multiple of policy_hz", source=src,
+                            key="rates.pd_hz", expected=f"k x {r.policy_hz}", found=r.pd_hz)
+    o = m.observation
+    if o.layout != LAYOUT_NAME:
+        raise ObservationSizeError("unknown observation layout", source=src,
+                                   key="observation.layout", expected=LAYOUT_NAME, found=o.layout)
+    if o.size != OBS_SIZE:
+        raise ObservationSizeError("wrong observation size", source=src, key="observation.size",
+                                   expected=OBS_SIZE, found=o.size)
+    if o.slices:
+        sig = layout_signature(SHS143)
+        got = [(s.name, s.size) for s in o.slices]
+        for i in range(max(len(sig), len(got))):
+            e = sig[i] if i < len(sig) else None
+            f = got[i] if i < len(got) else None
+            if e != f:
+                raise ObservationSizeError(
+                    "observation slices differ from the runtime's SHS-143 table",
+                    source=src, key=f"observation.slices[{i}]", expected=e, found=f,
+                )
+    _check_names(o.joint_names, desc, src, "observation.joint_names", count=NUM_JOINTS)
+    w = m.working_side
+    arm_set = desc.arm_joints(w)
+    body_set = tuple(n for n in desc.joint_names if n not in arm_set)
+    _check_names(m.actors.arm.joint_names, desc, src, "actors.arm.joint_names",
+                 count=ACTOR_DIMS["arm"], allowed=arm_set, what=f" (the {w} arm: working_side {w})")
+    _check_names(m.actors.body.joint_names, desc, src, "actors.body.joint_names",
+                 count=ACTOR_DIMS["body"], allowed=body_set,
+                 what=f" (legs, waist and the supporting arm: working_side {w})")
+    for actor in ("body", "arm"):
+        _check_normalizer(getattr(m.actors, actor).normalizer, src, f"actors.{actor}.normalizer")
+    a = m.action
+    _per_joint(a.q0, desc, src, "action.q0")
+    for i, n in enumerate(desc.joint_names):
+        lo, hi = desc.q_lower[i], desc.q_upper[i]
+        if not lo <= a.q0[n] <= hi:
+            raise ManifestError("default posture outside the joint limits", source=src,
+                                key=f"action.q0.{n}", expected=f"within [{lo:.3f}, {hi:.3f}] rad",
+                                found=a.q0[n])
+    if isinstance(a.scale, dict):
+        _per_joint(a.scale, desc, src, "action.scale")
+        scales = a.scale
+    else:
+        scales = dict.fromkeys(desc.joint_names, a.scale)
+    for n, v in scales.items():
+        if not (math.isfinite(v) and v > 0):
+            key = f"action.scale.{n}" if isinstance(a.scale, dict) else "action.scale"
+            raise ManifestError("action scale must be finite and > 0", source=src, key=key,
+                                expected="> 0", found=v)
+    for gain in ("kp", "kd"):
+        values = getattr(a, gain)
+        _per_joint(values, desc, src, f"action.{gain}")
+        for n, v in values.items():
+            if v < 0:
+                raise ManifestError("gain must be >= 0", source=src, key=f"action.{gain}.{n}",
+                                    expected=">= 0", found=v)
+    if a.clip is not None and not (math.isfinite(a.clip) and a.clip > 0):
+        raise ManifestError("action clip must be finite and > 0", source=src, key="action.clip",
+                            expected="> 0 or null", found=a.clip)
+
+
+def _check_normalizer(n: NormalizerSpec, src: str, key: str) -> None:
+    if n.kind == "mean_std":
+        for name in ("mean", "std"):
+            arr = np.asarray(getattr(n, name), dtype=float)
+            if arr.shape != (OBS_SIZE,):
+                raise NormalizerError("wrong normaliser size", source=src, key=f"{key}.{name}",
+                                      expected=f"{OBS_SIZE} values", found=f"{arr.size} values")
+            bad = np.flatnonzero(~np.isfinite(arr))
+            if bad.size:
+                i = int(bad[0])
+                raise NormalizerError(
+                    f"non-finite normaliser value (observation element {i}: {_element_name(i)};"
+                    f" {bad.size} bad in total)",
+                    source=src, key=f"{key}.{name}[{i}]", expected="a finite number",
+                    found=float(arr[i]),
+                )
+            if name == "std" and np.any(arr <= 0):
+                i = int(np.flatnonzero(arr <= 0)[0])
+                raise NormalizerError(
+                    f"std must be > 0 (observation element {i}: {_element_name(i)})",
+                    source=src, key=f"{key}.std[{i}]", expected="> 0", found=float(arr[i]),
+                )
+    elif n.mean or n.std:
+        raise NormalizerError(f"mean/std given for a '{n.kind}' normaliser", source=src,
+                              key=f"{key}.kind", expected="mean_std (or drop mean/std)", found=n.kind)
+    if n.clip is not None and not (math.isfinite(n.clip) and n.clip > 0):
+        raise NormalizerError("clip must be finite and > 0", source=src, key=f"{key}.clip",
+                              expected="> 0 or null", found=n.clip)
+
+
+def _element_name(i: int) -> str:
+    for s in SHS143:
+        if s.offset <= i < s.stop:
+            return f"{s.name}[{i - s.offset}]"
+    return "?"
+
+
+# ---------------------------------------------------------------------------------------
+# ONNX checks
+# ---------------------------------------------------------------------------------------
+_DTYPE = {v: k for k, v in onnx.TensorProto.DataType.items()}
+# What onnx.load raises on a corrupt file (protobuf ships no type stubs).
+_DecodeError: type[Exception] = importlib.import_module("google.protobuf.message").DecodeError
+
+
+def _load_onnx(path: Path, label: str) -> onnx.ModelProto:
+    try:
+        return onnx.load(str(path))
+    except OSError as exc:
+        raise BundleFileError(f"cannot read ONNX model: {exc.strerror}", source=str(path),
+                              expected="a readable ONNX file", found=label) from exc
+    except (_DecodeError, ValueError) as exc:
+        raise BundleFileError(f"not a valid ONNX model: {exc}", source=str(path),
+                              expected="an ONNX model file", found=label) from exc
+
+
+def _metadata(model: onnx.ModelProto) -> dict[str, str]:
+    return {p.key: p.value for p in model.metadata_props}
+
+
+def _shape(vi: onnx.ValueInfoProto) -> tuple[int | str, ...]:
+    dims: list[int | str] = []
+    for d in vi.type.tensor_type.shape.dim:
+        if d.HasField("dim_value"):
+            dims.append(int(d.dim_value))
+        else:
+            dims.append(d.dim_param or "?")
+    return tuple(dims)
+
+
+def _check_tensor(
+    vi: onnx.ValueInfoProto, size: int, file: str, key: str, *, kind: str, size_error: type[BundleError]
+) -> tuple[int | str, ...]:
+    elem = vi.type.tensor_type.elem_type
+    if elem != onnx.TensorProto.FLOAT:
+        raise DtypeError(f"{kind} '{vi.name}' has the wrong element type", source=file, key=key,
+                         expected="tensor(float) [float32]",
+                         found=f"tensor({_DTYPE.get(elem, elem)})".lower())
+    shape = _shape(vi)
+    batch_ok = len(shape) == 2 and (shape[0] == 1 or isinstance(shape[0], str) or shape[0] == 0)
+    if len(shape) != 2 or not batch_ok or shape[1] != size:
+        err = size_error if len(shape) == 2 and batch_ok else OnnxSignatureError
+        raise err(f"{kind} '{vi.name}' has the wrong shape", source=file, key=key,
+                  expected=f"[1, {size}] or [batch, {size}]", found=list(shape))
+    return shape
+
+
+def _check_onnx(
+    root: Path, actor: str, spec: ActorSpec, manifest: Manifest, *, src: str, notes: list[str]
+) -> OnnxInfo:
+    path = root / spec.file
+    if not path.is_file():
+        raise BundleFileError(f"{actor} policy file not found", source=src,
+                              key=f"actors.{actor}.file", expected="an existing ONNX file",
+                              found=str(path))
+    file = str(path)
+    model = _load_onnx(path, spec.file)
+    try:
+        onnx.checker.check_model(model)
+    except onnx.checker.ValidationError as exc:
+        raise OnnxSignatureError(f"invalid ONNX graph: {str(exc).splitlines()[0]}", source=file,
+                                 key="graph") from exc
+    opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), None)
+    if opset is None or not MIN_OPSET <= opset <= MAX_OPSET:
+        raise OnnxSignatureError("unsupported opset", source=file, key="opset_import[ai.onnx]",
+                                 expected=f"{MIN_OPSET}..{MAX_OPSET}", found=opset)
+    init = {i.name for i in model.graph.initializer}
+    inputs = [i for i in model.graph.input if i.name not in init]
+    if [i.name for i in inputs] != [spec.input_name]:
+        raise OnnxSignatureError("graph inputs differ from the contract", source=file,
+                                 key=f"graph.input (manifest actors.{actor}.input_name)",
+                                 expected=[spec.input_name], found=[i.name for i in inputs])
+    outputs = list(model.graph.output)
+    if [o.name for o in outputs] != [spec.output_name]:
+        raise OnnxSignatureError("graph outputs differ from the contract", source=file,
+                                 key=f"graph.output (manifest actors.{actor}.output_name)",
+                                 expected=[spec.output_name], found=[o.name for o in outputs])
+    in_shape = _check_tensor(inputs[0], manifest.observation.size, file,
+                             f"graph.input[{spec.input_name}]", kind="input", size_error=ObservationSizeError)
+    out_shape = _check_tensor(outputs[0], ACTOR_DIMS[actor], file,
+                              f"graph.output[{spec.output_name}]", kind="output", size_error=OnnxSignatureError)
+    meta = _metadata(model)
+    _cross_check(meta, actor, manifest, file, src=src, notes=notes)
+    return OnnxInfo(
+        path=path,
+        sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
+        opset=int(opset),
+        ir_version=int(model.ir_version),
+        producer=f"{model.producer_name} {model.producer_version}".strip(),
+        input_name=spec.input_name,
+        input_shape=in_shape,
+        output_name=spec.output_name,
+        output_shape=out_shape,
+        metadata=meta,
+    )
+
+
+def _compare_lists(
+    expected: tuple[str, ...] | list[str], found: tuple[str, ...] | list[str],
+    file: str, key: str, src: str,
+) -> None:
+    expected, found = list(expected), list(found)
+    if expected == found:
+        return
+    if sorted(expected) == sorted(found):
+        diff = [i for i, (e, f) in enumerate(zip(expected, found, strict=True)) if e != f]
+        pairs = ", ".join(f"[{i}] manifest '{expected[i]}' vs ONNX '{found[i]}'" for i in diff[:4])
+        raise ContractMismatchError(
+            f"same joints in a different order ({len(diff)} positions differ: {pairs}); "
+            f"the manifest {src} disagrees with the joint order the network was exported with",
+            source=file, key=key, expected=expected, found=found,
+        )
+    i = next(i for i in range(max(len(expected), len(found)))
+             if i >= len(expected) or i >= len(found) or expected[i] != found[i])
+    raise ContractMismatchError(
+        f"joint lists differ from the manifest {src} (first at [{i}])",
+        source=file, key=key, expected=expected, found=found,
+    )
+
+
+def _cross_check(
+    meta: dict[str, str], actor: str, manifest: Manifest, file: str, *, src: str, notes: list[str]
+) -> None:
+    """Compare the contract an ONNX file carries with the manifest."""
+    spec: ActorSpec = getattr(manifest.actors, actor)
+    checked = False
+    if METADATA_ACTOR in meta and meta[METADATA_ACTOR] != actor:
+        raise ContractMismatchError(
+            "ONNX file was exported for the other actor", source=file,
+            key=f"metadata_props.{METADATA_ACTOR}", expected=actor, found=meta[METADATA_ACTOR],
+        )
+    if METADATA_JOINTS in meta:
+        _compare_lists(spec.joint_names, _csv(meta[METADATA_JOINTS]), file,
+                       f"metadata_props.{METADATA_JOINTS} (manifest actors.{actor}.joint_names)", src)
+        checked = True
+    if METADATA_OBS_JOINTS in meta:
+        _compare_lists(manifest.observation.joint_names, _csv(meta[METADATA_OBS_JOINTS]), file,
+                       f"metadata_props.{METADATA_OBS_JOINTS} (manifest observation.joint_names)",
+                       src)
+        checked = True
+    if METADATA_LAYOUT in meta and meta[METADATA_LAYOUT] != manifest.observation.layout:
+        raise ContractMismatchError("observation layout differs from the manifest", source=file,
+                                    key=f"metadata_props.{METADATA_LAYOUT}",
+                                    expected=manifest.observation.layout,
+                                    found=meta[METADATA_LAYOUT])
+    if METADATA_WORKING_SIDE in meta and meta[METADATA_WORKING_SIDE] != manifest.working_side:
+        raise ContractMismatchError("working side differs from the manifest", source=file,
+                                    key=f"metadata_props.{METADATA_WORKING_SIDE}",
+                                    expected=manifest.working_side,
+                                    found=meta[METADATA_WORKING_SIDE])
+    if METADATA_MANIFEST in meta:
+        msrc = f"{file} metadata_props['{METADATA_MANIFEST}']"
+        other = parse_manifest(_json(meta[METADATA_MANIFEST], msrc), msrc)
+        _compare_contracts(manifest, other, actor, file, src)
+        checked = True
+    if not checked:
+        notes.append(f"{Path(file).name} carries no SHS contract in metadata_props: "
+                     "its joint order could not be cross-checked")
+
+
+def _compare_contracts(m: Manifest, other: Manifest, actor: str, file: str, src: str) -> None:
+    """Fields that change what the network sees or means must agree; gains, clip and rates
+    are deployment choices the manifest may override."""
+    mine: ActorSpec = getattr(m.actors, actor)
+    theirs: ActorSpec = getattr(other.actors, actor)
+    key = f"metadata_props.{METADATA_MANIFEST}"
+    _compare_lists(mine.joint_names, theirs.joint_names, file,
+                   f"{key}: actors.{actor}.joint_names", src)
+    _compare_lists(m.observation.joint_names, other.observation.joint_names, file,
+                   f"{key}: observation.joint_names", src)
+    checks: list[tuple[str, Any, Any]] = [
+        ("working_side", m.working_side, other.working_side),
+        ("robot", m.robot, other.robot),
+        ("observation.layout", m.observation.layout, other.observation.layout),
+        ("observation.size", m.observation.size, other.observation.size),
+        ("observation.wbkr_frames", to_dict(m.observation.wbkr_frames),
+         to_dict(other.observation.wbkr_frames)),
+        (f"actors.{actor}.normalizer", to_dict(mine.normalizer), to_dict(theirs.normalizer)),
+        ("action.q0", m.action.q0, other.action.q0),
+        ("action.scale", m.action.scale, other.action.scale),
+    ]
+    for name, e, f in checks:
+        if not _same(e, f):
+            raise ContractMismatchError(f"differs from the manifest {src}", source=file,
+                                        key=f"{key}: {name}", expected=_short(e), found=_short(f))
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
+        return bool(np.isclose(a, b, rtol=1e-6, atol=1e-9) or (math.isnan(a) and math.isnan(b)))
+    return bool(a == b)
+
+
+def _short(v: Any) -> Any:
+    text = json.dumps(v, default=str)
+    return v if len(text) <= 200 else text[:200] + "..."
+
+
+def _csv(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
