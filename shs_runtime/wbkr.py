@@ -271,6 +271,7 @@ class Wbkr:
         imu_quat_wxyz: FloatArray,
         heading: HeadingFrame,
         out_k_t: FloatArray,
+        *,
         dq: FloatArray | None = None,
         gyro: FloatArray | None = None,
         out_v_w_sh: FloatArray | None = None,
