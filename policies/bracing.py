@@ -1,0 +1,689 @@
+"""The model-based bracing controller (SHS without learning) and its Generic variant.
+
+One hand braces against the support surface, the other tracks the position-force command
+on the task surface. Force is regulated open loop, without force feedback: every joint gets a
+position target ``q* = q_ref + tau_ff / kp`` where ``tau_ff`` comes from a quasi-static
+whole-body model (gravity, the commanded working-hand force along the task normal, the
+supporting-hand force with its friction cone and a ZMP target, and the foot wrenches;
+`shs_runtime.robot.statics.solve_braced_statics`), recomputed at the measured configuration
+every control tick. ``q_ref`` is the support configuration for the legs and waist and a
+damped-least-squares IK solution for each arm. Along each surface normal the IK target
+follows the measured hand (clamped a little behind the calibrated plane), so the position
+loop adds no normal force and the normal force is the feedforward alone; tangentially the IK
+holds the commanded point (plus a friction feedforward along the commanded motion).
+
+Phases (controller time, see `BracingConfig`): APPROACH (standing -> a "bow" posture whose
+supporting hand is a few cm off the support surface with the centre of mass still over the
+feet), TOUCH (supporting hand onto the surface, gently), BRACE (bow -> the support
+configuration, leaning on the supporting hand, support force blended in), READY (settle;
+working hand a few cm off the task surface), then per command REACH (to the commanded point,
+off the surface), PRESS (onto the surface), TRACK (force ramped at a rate limit), and when the
+commands stop RELEASE (force to zero, hand back) and RETURN (back to standing).
+
+Inputs are only what a policy observes: the state (encoders, IMU), the task command, the
+surface calibration (d-hat and the normals) and the support configuration (and its k*). The
+Generic variant is the same controller built from the Generic (medoid) support
+configuration instead of the task-conditioned one (`BracingConfig(variant="generic")`).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from hal.types import RobotState
+from policies.controller import ControllerContext, JointTargets, TaskCommand
+from shs_runtime.config import require
+from shs_runtime.errors import ConfigError
+from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, Side, default_description, other_side
+from shs_runtime.robot.pinocchio_model import RobotKinematics
+from shs_runtime.robot.statics import BracedStaticsResult, solve_braced_statics
+
+FloatArray = NDArray[np.float64]
+
+#: Name of the added hand-contact frame (centre of the hand capsule's distal cap).
+TIP_FRAME = "{side}_hand_tip"
+
+
+# ---------------------------------------------------------------------------------------
+# hand contact geometry and kinematics helpers
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class HandTip:
+    """The distal spherical cap of a hand's collision capsule: what touches a surface."""
+
+    offset: FloatArray
+    """Cap centre in the hand-link frame [m]."""
+    radius: float
+    """Cap radius [m]."""
+
+
+def hand_tip(desc: RobotDescription, side: Side) -> HandTip:
+    """Cap of the hand capsule farthest along the hand's x axis (the knuckles)."""
+    body = desc.body(f"{side}_hand_link")
+    geoms = [g for g in body.geoms if g.type == "capsule"]
+    if not geoms:
+        raise ConfigError("hand has no capsule collision geom", source=desc.source, key=f"{side}_hand_link.geoms")
+    g = geoms[0]
+    w, x, y, z = g.quat_wxyz / np.linalg.norm(g.quat_wxyz)
+    axis = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    ends = [g.pos + axis * g.size[1], g.pos - axis * g.size[1]]
+    end = max(ends, key=lambda e: float(e[0]))
+    return HandTip(offset=np.asarray(end, dtype=float), radius=float(g.size[0]))
+
+
+def add_tip_frames(kin: RobotKinematics) -> dict[str, HandTip]:
+    """Add a `{side}_hand_tip` frame per hand to `kin`'s model (rebuilds its data)."""
+    tips: dict[str, HandTip] = {}
+    for side in ("left", "right"):
+        name = TIP_FRAME.format(side=side)
+        tip = hand_tip(kin.desc, side)  # type: ignore[arg-type]
+        tips[side] = tip
+        if kin.model.existFrame(name):
+            continue
+        fid = kin.frame_id(f"{side}_hand_link")
+        fr = kin.model.frames[fid]
+        kin.model.addFrame(
+            pin.Frame(name, fr.parentJoint, fid, fr.placement * pin.SE3(np.eye(3), tip.offset), pin.FrameType.OP_FRAME),
+            False,
+        )
+    kin.data = kin.model.createData()
+    return tips
+
+
+def yaw_of(quat_wxyz: FloatArray) -> float:
+    """Heading (rotation about world z) of a quaternion [rad]."""
+    w, x, y, z = (float(v) for v in quat_wxyz)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def remove_yaw(quat_wxyz: FloatArray, yaw: float) -> FloatArray:
+    """Rz(-yaw) * q: the attitude expressed in a frame rotated by `yaw` about z."""
+    c, s = math.cos(-yaw / 2.0), math.sin(-yaw / 2.0)
+    w, x, y, z = (float(v) for v in quat_wxyz)
+    return np.array([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w])
+
+
+def state_in_H(kin: RobotKinematics, q: FloatArray, imu_quat: FloatArray, yaw0: float) -> FloatArray:
+    """Pinocchio configuration in {H}: soles flat at the origin, heading relative to `yaw0`."""
+    return kin.base_from_feet(q, remove_yaw(imu_quat, yaw0))
+
+
+def place_flat(kin: RobotKinematics, q: FloatArray) -> FloatArray:
+    """Pinocchio configuration of joints `q` standing flat-footed with the foot midpoint at the
+    origin and zero heading (a model configuration, no measurement)."""
+    qp = kin.pin_q(q)
+    kin.forward(qp)
+    R = kin.frame_pose("left_foot").rotation
+    quat = pin.Quaternion(R.T)
+    qp[3:7] = quat.coeffs()
+    kin.forward(qp)
+    mid = 0.5 * (kin.frame_pose("left_foot").translation + kin.frame_pose("right_foot").translation)
+    qp[0:3] -= mid
+    kin.forward(qp)
+    return qp
+
+
+# ---------------------------------------------------------------------------------------
+# inputs
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class SurfaceCalibration:
+    """Surface geometry the controller is told at task activation, in {H}.
+
+    A plane is ``{p : n . p = -d}`` with ``n`` its outward unit normal (towards the robot) and
+    ``d`` the calibrated distance d-hat from the {H} origin to the plane [m].
+    """
+
+    task_normal_H: FloatArray
+    """Outward unit normal of the task surface in {H}."""
+    task_distance: float
+    """d-hat: distance from the {H} origin to the task surface [m]."""
+    support_normal_H: FloatArray
+    """n_S: outward unit normal of the support surface in {H}."""
+    support_distance: float
+    """Distance from the {H} origin to the support surface [m]."""
+
+    def gap(self, which: Literal["task", "support"], p_H: FloatArray, radius: float = 0.0) -> float:
+        """Signed distance of a sphere (centre `p_H`, `radius`) in front of a surface [m]."""
+        if which == "task":
+            return float(self.task_normal_H @ p_H + self.task_distance - radius)
+        return float(self.support_normal_H @ p_H + self.support_distance - radius)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BracingReference:
+    """A support configuration, as the controller uses it (from TRSO or the Generic medoid)."""
+
+    name: str
+    """Where it came from (e.g. "T1", "generic")."""
+    q_support: FloatArray
+    """Support configuration [rad], motor order (29,): legs, waist and supporting arm shared
+    across the task region; the working arm at the region's centre sample."""
+    support_point_H: FloatArray
+    """Supporting-hand contact point on the support surface in {H} [m]."""
+    foot_midpoint_world: tuple[float, float] = (0.0, 0.0)
+    """Foot-midpoint position (b_x, b_y) the configuration was solved for, world frame [m]
+    (sets up the experiment; the controller works in {H})."""
+    k_star: FloatArray | None = None
+    """The WBKR reference k* (18,) [m], when known (reported, not used by the model)."""
+
+    def validate(self, source: str) -> None:
+        """Raise `ConfigError` naming the key on a malformed reference."""
+        require(np.shape(self.q_support) == (NUM_JOINTS,), "must have 29 joint values", source=source,
+                key="q_support", expected="29 values, motor order", found=np.shape(self.q_support))
+        require(np.shape(self.support_point_H) == (3,), "must be a 3-vector", source=source, key="support_point_H",
+                found=np.shape(self.support_point_H))
+        require(bool(np.all(np.isfinite(self.q_support))), "must be finite", source=source, key="q_support")
+
+
+class Phase(enum.Enum):
+    APPROACH = "approach"
+    TOUCH = "touch"
+    BRACE = "brace"
+    READY = "ready"
+    REACH = "reach"
+    PRESS = "press"
+    TRACK = "track"
+    RELEASE = "release"
+    RETURN = "return"
+
+
+@dataclass(frozen=True, kw_only=True)
+class BracingConfig:
+    """Bracing controller settings (times [s], lengths [m], forces [N])."""
+
+    variant: Literal["shs", "generic"] = "shs"
+    """Which support configuration it was built from (names the controller)."""
+    legs_kp_scale: float = 2.0
+    """Hip and knee stiffness, multiple of the reference kp."""
+    ankles_kp_scale: float = 10.0
+    waist_kp_scale: float = 4.0
+    support_arm_kp_scale: float = 2.0
+    working_arm_kp_scale: float = 4.0
+    """Working arm: stiff tangentially (tracking through friction); the normal direction has no
+    position stiffness (the IK target follows the measured hand)."""
+    kd_scale: float = 2.0
+    """Damping multiple on top of sqrt(kp scale)."""
+    t_approach: float = 2.5
+    """Standing -> bow posture."""
+    t_touch: float = 0.8
+    """Supporting hand from the approach gap onto the surface."""
+    t_brace: float = 2.5
+    """Bow -> support configuration while leaning on the supporting hand."""
+    t_ready: float = 0.6
+    """Settle braced before the first command is accepted."""
+    t_reach: float = 1.0
+    """Working hand to the commanded point, `approach_gap` off the surface."""
+    t_press: float = 0.5
+    """Working hand onto the surface."""
+    t_release: float = 0.8
+    t_return: float = 3.0
+    return_after: float = 1.0
+    """Commands absent this long after RELEASE -> RETURN."""
+    approach_gap: float = 0.05
+    """Hand-to-surface gap while approaching [m]."""
+    support_preload: float = 0.01
+    """Supporting hand IK target behind the surface at contact [m] (gentle position preload)."""
+    work_preload: float = 0.004
+    """Working hand IK target behind the surface while pressing [m]."""
+    normal_floor: float = 0.02
+    """The normal IK target never goes farther than this behind the calibrated surface [m]."""
+    lean_bow: float = 0.02
+    """Centre of mass ahead of the foot midpoint in the bow posture [m]."""
+    support_mu: float = 0.4
+    """Friction used to bound the tangential supporting force (below the surface's)."""
+    support_min_normal: float = 8.0
+    """Smallest supporting normal force kept while braced [N]."""
+    zmp_ref: tuple[float, float] = (0.0, 0.0)
+    """ZMP target relative to the foot midpoint [m]."""
+    task_mu: float = 0.45
+    """Friction feedforward along the commanded motion: tangential force task_mu x f_n."""
+    friction_speed: float = 0.02
+    """Commanded speed at which the friction feedforward reaches full size [m/s]."""
+    force_rate: float = 80.0
+    """Rate limit of the applied force command [N/s]."""
+    force_margin: float = 1.0
+    """Aim this much above a non-zero command [N]. The paper's sustained-level criterion counts
+    a level only when the mean measured force is at least the level, so a zero-bias open-loop
+    controller would fail half its levels on noise alone; the margin shows up in e_f."""
+    max_force: float = 120.0
+    """Commands above this are clamped [N]."""
+    ik_iterations: int = 2
+    ik_damping: float = 1e-4
+    ik_orientation_weight: float = 0.15
+    """IK weight of the hand-axis alignment [m/rad]."""
+    ik_posture_weight: float = 0.1
+    """Null-space pull of each arm towards its support-configuration posture (per iteration)."""
+
+    def validate(self, source: str) -> None:
+        """Raise `ConfigError` naming the key on a bad value."""
+        for key in ("legs_kp_scale", "ankles_kp_scale", "waist_kp_scale", "support_arm_kp_scale",
+                    "working_arm_kp_scale", "kd_scale", "t_approach", "t_touch", "t_brace", "t_reach",
+                    "t_press", "t_release", "t_return", "force_rate"):
+            v = getattr(self, key)
+            require(v > 0, "must be > 0", source=source, key=key, found=v)
+        require(self.ik_iterations >= 1, "must be >= 1", source=source, key="ik_iterations", found=self.ik_iterations)
+        require(0 <= self.support_mu <= 2, "out of range", source=source, key="support_mu", expected="0..2",
+                found=self.support_mu)
+
+    def gains(self, desc: RobotDescription, working_side: Side) -> tuple[FloatArray, FloatArray]:
+        """(kp, kd) per joint, motor order."""
+        scale = np.empty(NUM_JOINTS)
+        for i, n in enumerate(desc.joint_names):
+            if "ankle" in n:
+                scale[i] = self.ankles_kp_scale
+            elif "hip" in n or "knee" in n:
+                scale[i] = self.legs_kp_scale
+            elif n.startswith("waist"):
+                scale[i] = self.waist_kp_scale
+            elif n.startswith(working_side):
+                scale[i] = self.working_arm_kp_scale
+            else:
+                scale[i] = self.support_arm_kp_scale
+        return desc.reference_kp * scale, desc.reference_kd * np.sqrt(scale) * self.kd_scale
+
+
+def smoothstep(x: float) -> float:
+    """Quintic 0 -> 1 blend with zero velocity and acceleration at both ends."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+@dataclass
+class _Arm:
+    side: Side
+    idx: NDArray[np.intp]
+    """Motor indices of the 7 joints."""
+    vidx: NDArray[np.intp]
+    """Pinocchio v indices."""
+    qidx: NDArray[np.intp]
+    tip_id: int
+    radius: float
+    q_ik: FloatArray = field(default_factory=lambda: np.zeros(7))
+
+
+@dataclass(frozen=True)
+class BracingDiagnostics:
+    """What the controller believes at the last tick (for logs and tests)."""
+
+    phase: str
+    force_cmd: float
+    """Applied (rate-limited) working-hand force [N]."""
+    support_force: FloatArray
+    """Modelled supporting-hand force on the robot, {H} [N]."""
+    zmp: FloatArray
+    """Modelled ZMP, {H} [m]."""
+    work_gap: float
+    """Measured working-hand gap to the calibrated task plane [m]."""
+    support_gap: float
+
+
+class BracingController:
+    """The model-based SHS controller (see the module docstring)."""
+
+    def __init__(
+        self,
+        reference: BracingReference,
+        calibration: SurfaceCalibration,
+        config: BracingConfig | None = None,
+        *,
+        desc: RobotDescription | None = None,
+        working_side: Side = "right",
+    ) -> None:
+        self.cfg = config or BracingConfig()
+        self.cfg.validate("BracingConfig")
+        reference.validate(f"BracingReference({reference.name})")
+        self.ref = reference
+        self.cal = calibration
+        self.desc = desc or default_description()
+        self.kin = RobotKinematics.build(self.desc)
+        self.tips = add_tip_frames(self.kin)
+        self.ik_data = self.kin.model.createData()
+        self.working_side: Side = working_side
+        self.support_side: Side = other_side(working_side)
+        self.kp, self.kd = self.cfg.gains(self.desc, working_side)
+        self.arms = {s: self._make_arm(s) for s in ("left", "right")}
+        self.body_idx = np.array(
+            [i for i, n in enumerate(self.desc.joint_names) if not any(k in n for k in ("shoulder", "elbow", "wrist"))]
+        )
+        self.q_final = np.asarray(reference.q_support, dtype=float).copy()
+        self._design_postures()
+        self.dt = 0.02
+        self._reset_runtime(np.array(self.desc.keyframe_q("knees_bent_stand")))
+
+    @property
+    def name(self) -> str:
+        return "bracing" if self.cfg.variant == "shs" else "generic"
+
+    # -- set-up --------------------------------------------------------------------------
+    def _make_arm(self, side: Side) -> _Arm:
+        names = self.desc.arm_joints(side)
+        idx = self.desc.joint_indices(names)
+        return _Arm(
+            side=side,
+            idx=idx,
+            vidx=self.kin.idx_v[idx],
+            qidx=self.kin.idx_q[idx],
+            tip_id=self.kin.frame_id(TIP_FRAME.format(side=side)),
+            radius=self.tips[side].radius,
+        )
+
+    def _tip_target_on(self, which: Literal["task", "support"], p_surface_H: FloatArray, gap: float) -> FloatArray:
+        """Cap-centre position that puts the cap `gap` in front of the surface at `p_surface_H`."""
+        n = self.cal.task_normal_H if which == "task" else self.cal.support_normal_H
+        d = self.cal.task_distance if which == "task" else self.cal.support_distance
+        p = p_surface_H - (n @ p_surface_H + d) * n  # project onto the calibrated plane
+        r = self.arms[self.working_side if which == "task" else self.support_side].radius
+        return np.asarray(p + (r + gap) * n)
+
+    def _design_postures(self) -> None:
+        """Ready posture (working hand off the surface) and the bow posture (offline, once)."""
+        cfg = self.cfg
+        w, s = self.arms[self.working_side], self.arms[self.support_side]
+        qp = place_flat(self.kin, self.q_final)
+        p_w = self.kin.data.oMf[w.tip_id].translation.copy()
+        self.work_centre_H = p_w - w.radius * self.cal.task_normal_H * 0  # cap centre at the centre sample
+        gap_now = self.cal.gap("task", p_w, w.radius)
+        target = p_w + (cfg.approach_gap - gap_now) * self.cal.task_normal_H
+        q_ready = self.q_final.copy()
+        q_ready[w.idx] = self._solve_arm_ik(w, qp, self.q_final[w.idx], target, -self.cal.task_normal_H, iters=30)
+        self.q_ready = q_ready
+        self.q_bow = self._solve_bow(q_ready)
+        qb = place_flat(self.kin, self.q_bow)
+        self.bow_support_tip = self.kin.data.oMf[s.tip_id].translation.copy()
+
+    def _solve_arm_ik(
+        self, arm: _Arm, q_pin: FloatArray, q_arm0: FloatArray, target: FloatArray, axis: FloatArray, iters: int
+    ) -> FloatArray:
+        """Damped least squares for the arm's cap centre at `target` with its x axis along `axis`."""
+        cfg = self.cfg
+        model, data = self.kin.model, self.ik_data
+        q = q_pin.copy()
+        qa = np.array(q_arm0, dtype=float)
+        lo, hi = self.desc.q_lower[arm.idx] + 0.02, self.desc.q_upper[arm.idx] - 0.02
+        q_post = self.q_final[arm.idx]
+        wo = cfg.ik_orientation_weight
+        for _ in range(iters):
+            q[arm.qidx] = qa
+            pin.forwardKinematics(model, data, q)
+            pin.updateFramePlacement(model, data, arm.tip_id)
+            J = pin.computeFrameJacobian(model, data, q, arm.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, arm.vidx]
+            oMf = data.oMf[arm.tip_id]
+            x_axis = oMf.rotation[:, 0]
+            e_p = target - oMf.translation
+            e_o = np.cross(x_axis, axis)  # rotation that takes the hand axis onto `axis`
+            E = np.concatenate([e_p, wo * e_o])
+            Jw = np.vstack([J[:3], wo * J[3:]])
+            # Damped pseudo-inverse for the task; the posture pull acts only in its null space,
+            # so it never biases the hand away from the target (which would push on a surface).
+            G = np.linalg.solve(Jw @ Jw.T + cfg.ik_damping * np.eye(6), Jw)  # (JJ^T + l I)^-1 J
+            dq = G.T @ E + (np.eye(7) - Jw.T @ G) @ (cfg.ik_posture_weight * (q_post - qa))
+            qa = np.clip(qa + dq, lo, hi)
+        return qa
+
+    def _solve_bow(self, q_ready: FloatArray) -> FloatArray:
+        """A posture with the supporting hand `approach_gap` off its contact point and the CoM
+        `lean_bow` ahead of the foot midpoint (feet flat): reachable without support."""
+        cfg = self.cfg
+        s = self.arms[self.support_side]
+        target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), cfg.approach_gap)
+        axis = -self.cal.support_normal_H
+        j = self.desc.joint_index
+        legs = [(f"{side}_{n}") for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint") for side in ("left", "right")]
+        leg_pairs = [(j(f"left_{n}"), j(f"right_{n}")) for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint")]
+        waist = j("waist_pitch_joint")
+        del legs
+
+        def unpack(x: FloatArray) -> FloatArray:
+            q = q_ready.copy()
+            for k, (a, b) in enumerate(leg_pairs):
+                q[a] = q[b] = x[k]
+            q[waist] = x[3]
+            q[s.idx] = x[4:11]
+            return q
+
+        x0 = np.concatenate([[q_ready[a] for a, _ in leg_pairs], [q_ready[waist]], q_ready[s.idx]])
+        sel = [a for a, _ in leg_pairs] + [waist] + list(s.idx)
+        lo, hi = self.desc.q_lower[sel] + 0.03, self.desc.q_upper[sel] - 0.03
+
+        def residual(x: FloatArray) -> FloatArray:
+            q = unpack(x)
+            qp = place_flat(self.kin, q)
+            oMf = self.kin.data.oMf[s.tip_id]
+            c = self.kin.com(qp)
+            return np.concatenate([
+                10.0 * (oMf.translation - target),
+                1.0 * (oMf.rotation[:, 0] - axis),
+                [10.0 * (c[0] - cfg.lean_bow)],
+                0.02 * (x - x0),
+            ])
+
+        sol = least_squares(residual, np.clip(x0, lo + 1e-6, hi - 1e-6), bounds=(lo, hi), max_nfev=200)
+        return unpack(sol.x)
+
+    # -- runtime -------------------------------------------------------------------------
+    def _reset_runtime(self, q_start: FloatArray) -> None:
+        self.t = 0.0
+        self.phase = Phase.APPROACH
+        self._phase_t0 = 0.0
+        self.q_start = np.array(q_start)
+        self.yaw0 = 0.0
+        self.force = 0.0
+        self._p_cmd_prev: FloatArray | None = None
+        self._p_goal: FloatArray | None = None
+        self._reach_from: FloatArray | None = None
+        self._last_cmd_t = -1e9
+        self._release_t0 = 0.0
+        self._return_from: FloatArray | None = None
+        for arm in self.arms.values():
+            arm.q_ik = self.q_start[arm.idx].copy()
+        self.diag = BracingDiagnostics(
+            phase=self.phase.value, force_cmd=0.0, support_force=np.zeros(3), zmp=np.zeros(2), work_gap=np.inf,
+            support_gap=np.inf,
+        )
+
+    def reset(self, state: RobotState, context: ControllerContext) -> None:
+        if context.working_side != self.working_side:
+            raise ConfigError("working side differs from the one the controller was built for",
+                              source="ControllerContext", key="working_side", expected=self.working_side,
+                              found=context.working_side)
+        self.dt = context.control_dt
+        self._reset_runtime(np.array(state.q))
+        self.yaw0 = yaw_of(state.imu_quat)
+
+    @property
+    def ready_time(self) -> float:
+        """Controller time from reset until the first command is taken [s]."""
+        c = self.cfg
+        return c.t_approach + c.t_touch + c.t_brace + c.t_ready
+
+    def _enter(self, phase: Phase) -> None:
+        self.phase = phase
+        self._phase_t0 = self.t
+
+    def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:
+        cfg = self.cfg
+        self.t += self.dt
+        tp = self.t - self._phase_t0
+        has_cmd = command is not None and command.p_hand_H is not None
+        if has_cmd:
+            self._last_cmd_t = self.t
+        w, s = self.arms[self.working_side], self.arms[self.support_side]
+
+        # ---- phase transitions
+        if self.phase is Phase.APPROACH and tp >= cfg.t_approach:
+            self._enter(Phase.TOUCH)
+        elif self.phase is Phase.TOUCH and tp >= cfg.t_touch:
+            self._enter(Phase.BRACE)
+        elif self.phase is Phase.BRACE and tp >= cfg.t_brace:
+            self._enter(Phase.READY)
+        elif self.phase is Phase.READY and tp >= cfg.t_ready and has_cmd:
+            self._enter(Phase.REACH)
+            self._reach_from = None
+        elif self.phase is Phase.REACH and tp >= cfg.t_reach:
+            self._enter(Phase.PRESS)
+        elif self.phase is Phase.PRESS and tp >= cfg.t_press:
+            self._enter(Phase.TRACK)
+        elif self.phase is Phase.TRACK and not has_cmd:
+            self._enter(Phase.RELEASE)
+        elif self.phase is Phase.RELEASE and self.force <= 0.0 and self.t - self._release_t0 >= cfg.t_release:
+            self._enter(Phase.READY)
+        elif (
+            self.phase is Phase.READY
+            and self._last_cmd_t > 0
+            and self.t - self._last_cmd_t > cfg.return_after + cfg.t_release
+        ):
+            self._enter(Phase.RETURN)
+        tp = self.t - self._phase_t0
+
+        # ---- measured configuration in {H}
+        q_meas = np.asarray(state.q)
+        qp = state_in_H(self.kin, q_meas, np.asarray(state.imu_quat), self.yaw0)
+        model, data = self.kin.model, self.kin.data
+        pin.forwardKinematics(model, data, qp)
+        pin.updateFramePlacements(model, data)
+        p_w = data.oMf[w.tip_id].translation.copy()
+        p_s = data.oMf[s.tip_id].translation.copy()
+        gap_w = self.cal.gap("task", p_w, w.radius)
+        gap_s = self.cal.gap("support", p_s, s.radius)
+
+        # ---- body posture and phase-dependent targets
+        q_ref = self.q_final.copy()
+        support_weight = 0.0
+        support_goal: tuple[float, bool] | None = None  # (scheduled gap, follow measured normal)
+        work_goal: tuple[FloatArray, float, bool] | None = None  # (surface point, gap, follow normal)
+        f_target = 0.0
+        ph = self.phase
+        if ph is Phase.APPROACH:
+            a = smoothstep(tp / cfg.t_approach)
+            q_ref = self.q_start + a * (self.q_bow - self.q_start)
+            for arm in (w, s):
+                arm.q_ik = q_ref[arm.idx].copy()
+        elif ph is Phase.TOUCH:
+            q_ref = self.q_bow.copy()
+            a = smoothstep(tp / cfg.t_touch)
+            support_goal = (cfg.approach_gap + a * (-cfg.support_preload - cfg.approach_gap), False)
+            w.q_ik = self.q_bow[w.idx].copy()
+        elif ph is Phase.BRACE:
+            a = smoothstep(tp / cfg.t_brace)
+            q_ref = self.q_bow + a * (self.q_ready - self.q_bow)
+            support_goal = (-cfg.support_preload, True)
+            support_weight = a
+            w.q_ik = q_ref[w.idx].copy()
+        elif ph in (Phase.READY,):
+            q_ref = self.q_ready.copy()
+            support_goal = (-cfg.support_preload, True)
+            support_weight = 1.0
+            w.q_ik = self._blend_arm(w, self.q_ready[w.idx], 0.2)
+        elif ph is Phase.RETURN:
+            a = smoothstep(tp / cfg.t_return)
+            # Lean back onto the feet first, then lift the supporting hand and stand.
+            if a < 0.5:
+                b = a / 0.5
+                q_ref = self.q_ready + b * (self.q_bow - self.q_ready)
+                support_goal = (-cfg.support_preload, True)
+                support_weight = 1.0 - b
+            else:
+                b = (a - 0.5) / 0.5
+                q_ref = self.q_bow + b * (self.q_start - self.q_bow)
+                for arm in (w, s):
+                    arm.q_ik = q_ref[arm.idx].copy()
+        else:  # REACH, PRESS, TRACK, RELEASE: braced, working hand on the task
+            q_ref = self.q_ready.copy()
+            support_goal = (-cfg.support_preload, True)
+            support_weight = 1.0
+            if has_cmd:
+                assert command is not None and command.p_hand_H is not None
+                self._p_goal = np.asarray(command.p_hand_H, dtype=float)
+                f_cmd = float(command.force)
+                f_target = min(max(f_cmd + cfg.force_margin, 0.0), cfg.max_force) if f_cmd > 0 else 0.0
+            assert self._p_goal is not None
+            if ph is Phase.REACH:
+                if self._reach_from is None:
+                    self._reach_from = p_w.copy()
+                a = smoothstep(tp / cfg.t_reach)
+                goal = self._tip_target_on("task", self._p_goal, cfg.approach_gap)
+                p_t = self._reach_from + a * (goal - self._reach_from)
+                work_goal = (p_t, float("nan"), False)
+                f_target = 0.0
+            elif ph is Phase.PRESS:
+                a = smoothstep(tp / cfg.t_press)
+                work_goal = (self._p_goal, cfg.approach_gap + a * (-cfg.work_preload - cfg.approach_gap), False)
+                f_target = 0.0
+            elif ph is Phase.TRACK:
+                work_goal = (self._p_goal, -cfg.work_preload, True)
+            else:  # RELEASE: unload first (hand held on the surface), then lift off
+                f_target = 0.0
+                if self.force > 0.0:
+                    self._release_t0 = self.t
+                    work_goal = (self._p_goal, -cfg.work_preload, True)
+                else:
+                    a = smoothstep((self.t - self._release_t0) / cfg.t_release)
+                    work_goal = (self._p_goal, a * cfg.approach_gap, False)
+
+        # ---- force command, rate limited
+        step = cfg.force_rate * self.dt
+        self.force += min(max(f_target - self.force, -step), step)
+        if ph not in (Phase.TRACK, Phase.RELEASE):
+            self.force = 0.0 if ph is not Phase.PRESS else min(self.force, 0.0)
+
+        # ---- arm IK at the measured body
+        if support_goal is not None:
+            gap_sched, follow = support_goal
+            gap = max(gap_sched, max(gap_s, -cfg.normal_floor)) if follow else gap_sched
+            target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), gap)
+            s.q_ik = self._solve_arm_ik(s, qp, s.q_ik, target, -self.cal.support_normal_H, cfg.ik_iterations)
+        v_cmd = np.zeros(3)
+        if work_goal is not None:
+            p_goal, gap_sched, follow = work_goal
+            if math.isnan(gap_sched):
+                target = p_goal
+            else:
+                gap = max(gap_sched, max(gap_w, -cfg.normal_floor)) if follow else gap_sched
+                target = self._tip_target_on("task", p_goal, gap)
+            w.q_ik = self._solve_arm_ik(w, qp, w.q_ik, target, -self.cal.task_normal_H, cfg.ik_iterations)
+            if self._p_cmd_prev is not None and ph is Phase.TRACK:
+                v_cmd = (self._p_goal - self._p_cmd_prev) / self.dt
+            self._p_cmd_prev = None if self._p_goal is None else self._p_goal.copy()
+        q_ref[w.idx] = w.q_ik
+        q_ref[s.idx] = s.q_ik
+
+        # ---- quasi-static feedforward at the measured configuration
+        n_t = self.cal.task_normal_H
+        f_on_hand = self.force * n_t
+        if self.force > 0 and cfg.task_mu > 0:
+            v_t = v_cmd - (v_cmd @ n_t) * n_t
+            speed = float(np.linalg.norm(v_t))
+            if speed > 1e-6:
+                f_on_hand = f_on_hand - cfg.task_mu * self.force * min(speed / cfg.friction_speed, 1.0) * v_t / speed
+        zmp_ref = np.asarray(cfg.zmp_ref, dtype=float)
+        st: BracedStaticsResult = solve_braced_statics(
+            self.kin,
+            qp,
+            work_frame=TIP_FRAME.format(side=self.working_side),
+            work_force=f_on_hand,
+            support_frame=TIP_FRAME.format(side=self.support_side) if support_weight > 0 else None,
+            support_normal=self.cal.support_normal_H,
+            support_mu=cfg.support_mu,
+            support_min_normal=cfg.support_min_normal,
+            support_weight=support_weight,
+            zmp_ref=zmp_ref,
+        )
+        q_star = q_ref + st.tau / self.kp
+        self.diag = BracingDiagnostics(
+            phase=self.phase.value, force_cmd=self.force, support_force=st.support_force, zmp=st.zmp,
+            work_gap=gap_w, support_gap=gap_s,
+        )
+        return JointTargets(q=q_star, kp=self.kp, kd=self.kd, tau_ff=np.zeros(NUM_JOINTS))
+
+    def _blend_arm(self, arm: _Arm, q_goal: FloatArray, rate: float) -> FloatArray:
+        """First-order move of an arm's IK posture towards `q_goal` (rate per tick, 0..1)."""
+        return np.asarray(arm.q_ik + rate * (q_goal - arm.q_ik))
