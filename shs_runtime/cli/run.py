@@ -19,12 +19,13 @@ from pathlib import Path
 from typing import Any, Literal
 
 from hal.sim.backend import SimBackend, SimConfig
+from policies.controller import Controller
 from shs_runtime.config import from_dict, load_yaml
 from shs_runtime.errors import ConfigError, NotAvailableError, ShsError
-from shs_runtime.runner import Runner, RunnerConfig, RunSummary
+from shs_runtime.runner import Runner, RunnerConfig, RunSummary, TaskFn
 
 BACKENDS = ("sim", "g1", "replay")
-CONTROLLERS = ("hold",)
+CONTROLLERS = ("hold", "policy")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -32,7 +33,9 @@ class RunConfig:
     """Everything `shs-run` needs; the YAML file given with --config has these keys."""
 
     backend: Literal["sim", "g1", "replay"] = "sim"
-    controller: Literal["hold"] = "hold"
+    controller: Literal["hold", "policy"] = "hold"
+    bundle: str | None = None
+    """Policy bundle directory (required with controller policy)."""
     duration: float = 10.0
     """Run time after start [s] (ramp and hold included)."""
     sim: SimConfig = field(default_factory=SimConfig)
@@ -52,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--backend", choices=BACKENDS, help="robot backend (default: sim)")
     p.add_argument("--controller", choices=CONTROLLERS, help="controller in ACTIVE (default: hold)")
+    p.add_argument("--bundle", type=Path, help="policy bundle directory (with --controller policy)")
     p.add_argument("--duration", type=float, help="run time [s] (default: 10)")
     p.add_argument("--config", type=Path, help="YAML file with RunConfig keys (backend, sim, runner...)")
     p.add_argument("--summary-json", type=Path, help="write the run summary as JSON to this file")
@@ -71,6 +75,10 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         cfg = replace(cfg, backend=args.backend)
     if args.controller is not None:
         cfg = replace(cfg, controller=args.controller)
+    if args.bundle is not None:
+        cfg = replace(cfg, bundle=str(args.bundle))
+    if cfg.controller == "policy" and not cfg.bundle:
+        raise ConfigError("--controller policy needs --bundle DIR", source="argument", key="--bundle")
     if args.duration is not None:
         if args.duration <= 0:
             raise ConfigError("must be > 0", source="argument", key="--duration", found=args.duration)
@@ -89,6 +97,23 @@ def make_backend(cfg: RunConfig) -> SimBackend:
     raise NotAvailableError(
         f"backend '{cfg.backend}' is not available yet in this build; available now: sim"
     )
+
+
+def make_controller(cfg: RunConfig) -> tuple[Controller | None, TaskFn | None]:
+    """The ACTIVE controller and its task (None, None: the runner's hold)."""
+    if cfg.controller != "policy":
+        return None, None
+    from policies.task import SceneSurfaces, policy_for_scene
+
+    sc, r = cfg.sim.scene, cfg.runner
+    surfaces = SceneSurfaces(
+        task_center=sc.task_surface.center, task_normal=sc.task_surface.normal,
+        support_center=sc.support_surface.center, support_normal=sc.support_surface.normal,
+        start_xy=cfg.sim.initial_base_xy, start_yaw=cfg.sim.initial_yaw,
+    )
+    assert cfg.bundle is not None
+    return policy_for_scene(cfg.bundle, surfaces, working_side=sc.working_side,
+                            control_dt=r.pd_period * r.control_decimation, pd_period=r.pd_period)
 
 
 def format_summary(s: RunSummary) -> str:
@@ -134,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = resolve_config(args)
         backend = make_backend(cfg)
-        runner = Runner(backend, config=cfg.runner, working_side=cfg.sim.scene.working_side)
+        controller, task = make_controller(cfg)
+        runner = Runner(backend, controller=controller, task=task, config=cfg.runner,
+                        working_side=cfg.sim.scene.working_side)
         viewer = None
         if cfg.viewer:
             backend.open()

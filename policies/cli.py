@@ -1,0 +1,260 @@
+"""`shs-policy`: inspect and check SHS dual-policy bundles.
+
+    shs-policy inspect BUNDLE [--json]     contract, observation layout, joints, provenance
+    shs-policy check BUNDLE [--seconds 3]  load, run in the sim (lockstep), report action
+                                           ranges, NaN checks and inference latency
+
+Exit codes: 0 ok; 1 the check found a problem (non-finite action, controller fault, or a fall
+with --strict); 2 the bundle was refused or an argument is bad (the message names the file,
+the key, and expected vs found).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from policies.bundle import PolicyBundle, load_bundle, manifest_to_dict
+from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, format_layout, layout_table
+from shs_runtime.errors import ConfigError, ShsError
+from shs_runtime.robot.description import default_description
+from shs_runtime.wbkr import K_STAR_PARTS, K_T_PARTS
+
+
+# ---------------------------------------------------------------------------------------
+# inspect
+# ---------------------------------------------------------------------------------------
+def describe(bundle: PolicyBundle) -> dict[str, Any]:
+    """The bundle as plain data: what `inspect --json` prints."""
+    desc = default_description()
+    m = bundle.manifest
+    action_names = list(m.actors.arm.joint_names + m.actors.body.joint_names)
+    joints = []
+    for k, (name, motor) in enumerate(zip(action_names, bundle.action_joint_idx, strict=True)):
+        joints.append({
+            "action_index": k,
+            "actor": "arm" if k < len(m.actors.arm.joint_names) else "body",
+            "name": name,
+            "motor_index": int(motor),
+            "q0_rad": float(bundle.q0[motor]),
+            "scale_rad": float(bundle.action_scale[motor]),
+            "kp": float(bundle.kp[motor]),
+            "kd": float(bundle.kd[motor]),
+        })
+    actors = {}
+    for actor in ("arm", "body"):
+        info = bundle.onnx[actor]
+        spec = getattr(m.actors, actor)
+        actors[actor] = {
+            "file": str(info.path),
+            "sha256": info.sha256,
+            "opset": info.opset,
+            "ir_version": info.ir_version,
+            "producer": info.producer,
+            "input": {"name": info.input_name, "shape": list(info.input_shape), "dtype": "float32"},
+            "output": {"name": info.output_name, "shape": list(info.output_shape), "dtype": "float32"},
+            "normalizer": spec.normalizer.kind
+            + (f" (clip {spec.normalizer.clip})" if spec.normalizer.clip is not None else ""),
+            "contract_in_metadata": any(k.startswith("shs.") for k in info.metadata),
+            "joint_names": list(spec.joint_names),
+        }
+    return {
+        "bundle": str(bundle.path),
+        "contract_source": bundle.contract_source,
+        "format": m.format,
+        "version": m.version,
+        "name": m.name,
+        "robot": m.robot,
+        "robot_matches": m.robot == desc.name,
+        "working_side": m.working_side,
+        "rates": {"policy_hz": m.rates.policy_hz, "pd_hz": m.rates.pd_hz},
+        "action": {"clip": m.action.clip, "mapping": "q* = q0 + scale * a_t, a_t = [a_w, a_b]"},
+        "observation": {
+            "layout": LAYOUT_NAME,
+            "size": OBS_SIZE,
+            "slices": layout_table(SHS143),
+            "joint_names": list(m.observation.joint_names),
+            "wbkr": {
+                "frames": manifest_to_dict(m)["observation"]["wbkr_frames"],
+                "k_star_parts": list(K_STAR_PARTS),
+                "k_t_parts": list(K_T_PARTS),
+            },
+        },
+        "actors": actors,
+        "joints": joints,
+        "provenance": m.provenance,
+        "notes": list(bundle.notes),
+    }
+
+
+def format_description(d: dict[str, Any]) -> str:
+    """`describe` as text."""
+    lines = [
+        f"bundle       {d['bundle']}  ({d['format']} v{d['version']}, name '{d['name']}')",
+        f"contract     {d['contract_source']}",
+        f"robot        {d['robot']}   working side {d['working_side']}   "
+        f"rates {d['rates']['policy_hz']:g} Hz policy / {d['rates']['pd_hz']:g} Hz PD",
+        f"action       {d['action']['mapping']}, clip {d['action']['clip']}",
+        "actors",
+    ]
+    for actor, a in d["actors"].items():
+        lines.append(
+            f"  {actor:<5} {Path(a['file']).name:<10} sha256 {a['sha256'][:12]}  opset {a['opset']}  "
+            f"{a['input']['name']}{a['input']['shape']} -> {a['output']['name']}{a['output']['shape']}  "
+            f"normaliser {a['normalizer']}  contract in metadata: "
+            f"{'yes' if a['contract_in_metadata'] else 'NO'}"
+        )
+    lines += ["", f"observation  {d['observation']['layout']} ({d['observation']['size']})",
+              format_layout(SHS143), ""]
+    lines.append("observation joint order (q - q0, dq): " + ", ".join(d["observation"]["joint_names"]))
+    w = d["observation"]["wbkr"]
+    lines.append("WBKR frames  " + ", ".join(f"{k}={v}" for k, v in w["frames"].items()))
+    lines.append("  k* = [" + ", ".join(w["k_star_parts"]) + "]   k_t = [" + ", ".join(w["k_t_parts"]) + "]")
+    lines += ["", f"{'a':>3}  {'actor':<5} {'joint':<28} {'motor':>5} {'q0 rad':>8} {'scale':>6} "
+              f"{'kp':>8} {'kd':>7}"]
+    lines += [
+        f"{j['action_index']:>3}  {j['actor']:<5} {j['name']:<28} {j['motor_index']:>5} {j['q0_rad']:>8.3f} "
+        f"{j['scale_rad']:>6.3f} {j['kp']:>8.2f} {j['kd']:>7.3f}"
+        for j in d["joints"]
+    ]
+    lines += ["", "provenance   " + (json.dumps(d["provenance"], default=str) if d["provenance"] else "none")]
+    lines += [f"note         {n}" for n in d["notes"]]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------
+# check
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class CheckConfig:
+    """What `shs-policy check` runs."""
+
+    bundle: Path
+    seconds: float = 3.0
+    """Time in ACTIVE, after the 2 s ramp and 1 s hold [s]."""
+    seed: int = 0
+    strict: bool = False
+    """Also fail on a fall or any safety fault (an untrained bundle will fall)."""
+
+
+def run_check(cfg: CheckConfig) -> dict[str, Any]:
+    """Load the bundle, run it in the sim in lockstep through the real runner, report.
+
+    The runner and the sim backend sit above `policies` in the dependency order; the CLI is
+    the top of the stack, so they are imported here and nowhere else in this package.
+    """
+    from hal.sim.backend import SimBackend, SimConfig
+    from hal.sim.scene import SceneConfig
+    from policies.task import SceneSurfaces, policy_for_scene
+    from shs_runtime.runner import Runner, RunnerConfig
+
+    if cfg.seconds <= 0:
+        raise ConfigError("must be > 0", source="argument", key="--seconds", found=cfg.seconds)
+    bundle = load_bundle(cfg.bundle)
+    runner_cfg = RunnerConfig()
+    sim_cfg = SimConfig(scene=SceneConfig(working_side=bundle.working_side), seed=cfg.seed)
+    sc = sim_cfg.scene
+    surfaces = SceneSurfaces(
+        task_center=sc.task_surface.center, task_normal=sc.task_surface.normal,
+        support_center=sc.support_surface.center, support_normal=sc.support_surface.normal,
+        start_xy=sim_cfg.initial_base_xy, start_yaw=sim_cfg.initial_yaw,
+    )
+    controller, task = policy_for_scene(
+        cfg.bundle, surfaces, working_side=bundle.working_side,
+        control_dt=runner_cfg.pd_period * runner_cfg.control_decimation,
+        pd_period=runner_cfg.pd_period,
+    )
+    runner = Runner(SimBackend(sim_cfg), controller=controller, task=task, config=runner_cfg,
+                    working_side=bundle.working_side)
+    duration = runner_cfg.ramp_duration + runner_cfg.hold_duration + cfg.seconds
+    summary = runner.run(duration, handle_signals=False)
+    rep = controller.report()
+    ranges = {k: v for k, v in rep["action_range"].items() if v is not None}
+    non_finite = [f for f in summary.faults if f["watchdog"] in ("controller", "command")]
+    peak = max((max(abs(lo), abs(hi)) for lo, hi in ranges.values()), default=0.0)
+    problems = [f"{f['watchdog']}: {f['reason']}" for f in non_finite]
+    if controller.ticks == 0:
+        problems.append("the controller never ran (the runner did not reach ACTIVE)")
+    if cfg.strict and (summary.fell or summary.faults):
+        problems += [f"{f['watchdog']}: {f['reason']}" for f in summary.faults if f not in non_finite]
+        if summary.fell:
+            problems.append("the robot fell")
+    return {
+        "bundle": str(cfg.bundle),
+        "ok": not problems,
+        "problems": problems,
+        "policy_ticks": controller.ticks,
+        "active_s": summary.modes.get("active", 0) * runner_cfg.pd_period,
+        "non_finite_actions": bool(non_finite),
+        "action_abs_max": peak,
+        "action_range": ranges,
+        "latency_us": rep["latency_us"],
+        "run": {
+            "final_mode": summary.final_mode,
+            "fell": summary.fell,
+            "faults": summary.faults,
+            "truth": summary.truth,
+            "error": summary.error,
+        },
+    }
+
+
+def format_check(r: dict[str, Any]) -> str:
+    lat = r["latency_us"]
+    lines = [
+        f"shs-policy check: {r['bundle']}: {'OK' if r['ok'] else 'PROBLEMS'}",
+        f"  policy ticks  {r['policy_ticks']} ({r['active_s']:.2f} s active)",
+        f"  actions       finite: {'no' if r['non_finite_actions'] else 'yes'}   max |a| {r['action_abs_max']:.3f}",
+        "  latency [us]  " + "   ".join(
+            f"{k} p50 {v['p50_us']:.0f} p99 {v['p99_us']:.0f}" for k, v in lat.items()
+        ),
+        f"  run           final mode {r['run']['final_mode']}, fell {'YES' if r['run']['fell'] else 'no'}, "
+        f"{len(r['run']['faults'])} fault(s)",
+    ]
+    lines += [f"    tick {f['tick']}: {f['watchdog']} -> {f['level']}: {f['reason']}" for f in r["run"]["faults"]]
+    if r["action_range"]:
+        lines.append("  action range per joint (policy order):")
+        lines += [f"    {n:<28} [{lo:+.3f}, {hi:+.3f}]" for n, (lo, hi) in r["action_range"].items()]
+    lines += [f"  problem: {p}" for p in r["problems"]]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------
+# main
+# ---------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="shs-policy", description="Inspect and check SHS dual-policy bundles.")
+    sub = p.add_subparsers(dest="command", required=True)
+    i = sub.add_parser("inspect", help="print the bundle contract, observation layout, joints, provenance")
+    i.add_argument("bundle", type=Path, help="bundle directory")
+    i.add_argument("--json", action="store_true", help="print JSON")
+    c = sub.add_parser("check", help="load, run a few seconds in the sim, report actions and latency")
+    c.add_argument("bundle", type=Path, help="bundle directory")
+    c.add_argument("--seconds", type=float, default=3.0, help="time in ACTIVE [s] (default 3)")
+    c.add_argument("--seed", type=int, default=0, help="sim noise seed")
+    c.add_argument("--strict", action="store_true", help="also fail on a fall or any safety fault")
+    c.add_argument("--json", action="store_true", help="print JSON")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "inspect":
+            d = describe(load_bundle(args.bundle))
+            print(json.dumps(d, indent=2, default=str) if args.json else format_description(d))
+            return 0
+        r = run_check(CheckConfig(bundle=args.bundle, seconds=args.seconds, seed=args.seed, strict=args.strict))
+    except ShsError as exc:
+        print(f"shs-policy: refused: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(r, indent=2, default=str) if args.json else format_check(r))
+    return 0 if r["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""Task commands for the dual-policy controller, and its setup from a known scene.
+
+Until task regions and trajectories exist (their own issue), `shs-run --controller policy`
+and `shs-policy check` give the working hand one static target on the task surface with a
+target force, and take the support-surface calibration (n_S, d_hat) from the scene geometry
+seen from the start pose. Everything here is plain numbers: no simulator import.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from policies.bundle import PolicyBundle, load_bundle
+from policies.controller import TaskCommand
+from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference, SurfaceCalibration
+from shs_runtime.config import require
+from shs_runtime.errors import ConfigError
+from shs_runtime.robot.description import RobotDescription
+from shs_runtime.wbkr import HeadingFrame
+
+FloatArray = NDArray[np.float64]
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class StaticHandTask:
+    """A constant working-hand position-force command in {H} (a callable ``task(t)``)."""
+
+    p_hand_H: Vec3
+    """Target working-hand position in {H} [m]."""
+    force: float = 15.0
+    """Target normal force on the task surface [N]."""
+    normal_H: Vec3 = (-1.0, 0.0, 0.0)
+    """Task-surface outward unit normal in {H}."""
+    _p: FloatArray = field(init=False, repr=False, compare=False)
+    _n: FloatArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_p", np.array(self.p_hand_H, dtype=float))
+        object.__setattr__(self, "_n", np.array(self.normal_H, dtype=float))
+
+    def __call__(self, t: float) -> TaskCommand:
+        return TaskCommand(t=t, p_hand_H=self._p, force=self.force, normal_H=self._n)
+
+
+def start_heading(start_xy: tuple[float, float], start_yaw: float) -> HeadingFrame:
+    """{H} the runtime will latch for a robot standing at `start_xy` facing `start_yaw` [rad]."""
+    return HeadingFrame(yaw=start_yaw, origin=np.array([start_xy[0], start_xy[1], 0.0]))
+
+
+def surface_calibration(
+    center_world: Vec3, normal_world: Vec3, heading: HeadingFrame
+) -> SurfaceCalibration:
+    """n_S in {H} and d_hat: distance from the {H} origin to the surface plane along its normal."""
+    n = np.asarray(normal_world, dtype=float)
+    n = n / np.linalg.norm(n)
+    d = float(n @ (heading.origin - np.asarray(center_world, dtype=float)))
+    if d <= 0:
+        raise ConfigError("the robot is behind the support surface", key="support_surface",
+                          expected="the {H} origin on the normal's side", found=d)
+    n_H = heading.vector_to_H(n)
+    return SurfaceCalibration(d_hat=d, n_S_H=(float(n_H[0]), float(n_H[1]), float(n_H[2])))
+
+
+def surface_target(
+    center_world: Vec3, normal_world: Vec3, heading: HeadingFrame, force: float
+) -> StaticHandTask:
+    """A static target at the task-surface centre, in {H}, pushing with `force` [N]."""
+    p = heading.point_to_H(np.asarray(center_world, dtype=float))
+    n = heading.vector_to_H(np.asarray(normal_world, dtype=float) / np.linalg.norm(normal_world))
+    return StaticHandTask(
+        p_hand_H=(float(p[0]), float(p[1]), float(p[2])),
+        force=force,
+        normal_H=(float(n[0]), float(n[1]), float(n[2])),
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneSurfaces:
+    """The two panels and the start pose, world frame (from the sim scene or a site survey)."""
+
+    task_center: Vec3
+    task_normal: Vec3
+    support_center: Vec3
+    support_normal: Vec3
+    start_xy: tuple[float, float] = (0.0, 0.0)
+    """Foot midpoint at start [m]."""
+    start_yaw: float = 0.0
+    """Heading at start [rad]."""
+    force: float = 15.0
+    """Target working-hand force [N]."""
+
+    def validate(self, source: str) -> None:
+        require(math.isfinite(self.force) and self.force >= 0, "must be >= 0", source=source,
+                key="force", found=self.force)
+
+
+def check_runtime_match(
+    bundle: PolicyBundle, *, working_side: str, control_dt: float, pd_period: float
+) -> None:
+    """Refuse a bundle whose working side or rates differ from the runtime's (before motion)."""
+    m = bundle.manifest
+    src = bundle.contract_source
+    if working_side != m.working_side:
+        raise ConfigError("bundle working side differs from the scene's", source=src,
+                          key="working_side", expected=working_side, found=m.working_side)
+    if not math.isclose(1.0 / control_dt, m.rates.policy_hz, rel_tol=1e-6):
+        raise ConfigError("runner control rate differs from the bundle's policy rate", source=src,
+                          key="rates.policy_hz", expected=round(1.0 / control_dt, 6),
+                          found=m.rates.policy_hz)
+    if not math.isclose(1.0 / pd_period, m.rates.pd_hz, rel_tol=1e-6):
+        raise ConfigError("runner PD rate differs from the bundle's", source=src,
+                          key="rates.pd_hz", expected=round(1.0 / pd_period, 6), found=m.rates.pd_hz)
+
+
+def policy_for_scene(
+    bundle_dir: str | Path,
+    scene: SceneSurfaces,
+    *,
+    working_side: str,
+    control_dt: float,
+    pd_period: float,
+    support: SupportReference | None = None,
+    desc: RobotDescription | None = None,
+) -> tuple[DualPolicyController, StaticHandTask]:
+    """Load a bundle and build the controller and a static surface task for a known scene.
+
+    Raises:
+        BundleError: the bundle is refused (names file, key, expected vs found).
+        ConfigError: the bundle does not match the runtime (side, rates) or the scene.
+    """
+    bundle = load_bundle(bundle_dir, desc)
+    check_runtime_match(bundle, working_side=working_side, control_dt=control_dt, pd_period=pd_period)
+    heading = start_heading(scene.start_xy, scene.start_yaw)
+    calibration = surface_calibration(scene.support_center, scene.support_normal, heading)
+    task = surface_target(scene.task_center, scene.task_normal, heading, scene.force)
+    config = DualPolicyConfig(calibration=calibration, support=support or SupportReference())
+    return DualPolicyController(bundle, config, desc), task
