@@ -565,15 +565,15 @@ _DTYPE = {v: k for k, v in onnx.TensorProto.DataType.items()}
 _DecodeError: type[Exception] = importlib.import_module("google.protobuf.message").DecodeError
 
 
-def _load_onnx(path: Path, label: str) -> onnx.ModelProto:
+def _load_onnx(path: Path, key: str) -> onnx.ModelProto:
     try:
         return onnx.load(str(path))
     except OSError as exc:
-        raise BundleFileError(f"cannot read ONNX model: {exc.strerror}", source=str(path),
-                              expected="a readable ONNX file", found=label) from exc
+        raise BundleFileError(f"cannot read ONNX model: {exc.strerror}", source=str(path), key=key,
+                              expected="a readable ONNX file", found=path.name) from exc
     except (_DecodeError, ValueError) as exc:
-        raise BundleFileError(f"not a valid ONNX model: {exc}", source=str(path),
-                              expected="an ONNX model file", found=label) from exc
+        raise BundleFileError(f"not a valid ONNX model: {exc}", source=str(path), key=key,
+                              expected="an ONNX model file", found=path.name) from exc
 
 
 def _metadata(model: onnx.ModelProto) -> dict[str, str]:
@@ -616,7 +616,7 @@ def _check_onnx(
                               key=f"actors.{actor}.file", expected="an existing ONNX file",
                               found=str(path))
     file = str(path)
-    model = _load_onnx(path, spec.file)
+    model = _load_onnx(path, f"actors.{actor}.file")
     try:
         onnx.checker.check_model(model)
     except onnx.checker.ValidationError as exc:

@@ -113,7 +113,7 @@ def test_zero_pose_hand_computed(kin):
     ])  # fmt: skip
     # Pelvis at an arbitrary place and heading: {H} is derived from the configuration.
     yaw = 0.9
-    q_pin = kin.pin_q(np.zeros(NUM_JOINTS), np.array([2.0, -1.0, 0.3]), np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]))
+    q_pin = kin.pin_q(np.zeros(NUM_JOINTS), np.array([2.0, -1.0, 0.3]), _quat_z(yaw))
     w = Wbkr(kin, "right")
     np.testing.assert_allclose(w.full(q_pin), k_t_expected, atol=1e-9)
     np.testing.assert_allclose(w.reference(q_pin), k_t_expected[:18], atol=1e-9)
@@ -164,8 +164,12 @@ def _random_attitude(rng: np.random.Generator, max_tilt: float = 0.4) -> np.ndar
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 10_000), yaw=st.floats(-math.pi, math.pi), x=st.floats(-5, 5), y=st.floats(-5, 5), z=st.floats(-1, 1))
-def test_reference_invariant_to_global_yaw_and_position(kin, seed, yaw, x, y, z):
+@given(
+    seed=st.integers(0, 10_000),
+    yaw=st.floats(-math.pi, math.pi),
+    shift=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-1, 1)),
+)
+def test_reference_invariant_to_global_yaw_and_position(kin, seed, yaw, shift):
     """Moving and turning the whole support configuration does not change k*."""
     desc = kin.desc
     rng = np.random.default_rng(seed)
@@ -173,7 +177,7 @@ def test_reference_invariant_to_global_yaw_and_position(kin, seed, yaw, x, y, z)
     base = rng.normal(size=3)
     att = _random_attitude(rng)
     k0 = reference_wbkr(kin, kin.pin_q(q, base, att))
-    moved = kin.pin_q(q, rot_z(yaw) @ base + np.array([x, y, z]), _qmul(_quat_z(yaw), att))
+    moved = kin.pin_q(q, rot_z(yaw) @ base + np.array(shift), _qmul(_quat_z(yaw), att))
     np.testing.assert_allclose(reference_wbkr(kin, moved), k0, atol=1e-9)
 
 
@@ -270,8 +274,12 @@ def test_measured_matches_mujoco_truth(desc: RobotDescription):
 
         pel = pos("pelvis")
         foot = 0.5 * (pos("left_foot") + pos("right_foot"))
-        heading = HeadingFrame(yaw=yaw_of(np.array(d.xmat[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")]).reshape(3, 3)), origin=foot)
-        names = ["torso_link", "left_shoulder_pitch_link", "right_shoulder_pitch_link", "left_elbow_link", "left_palm", "right_palm"]
+        pelvis_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")
+        heading = HeadingFrame(yaw=yaw_of(np.array(d.xmat[pelvis_id]).reshape(3, 3)), origin=foot)
+        names = [
+            "torso_link", "left_shoulder_pitch_link", "right_shoulder_pitch_link",
+            "left_elbow_link", "left_palm", "right_palm",
+        ]  # fmt: skip
         truth = np.concatenate([heading.vector_to_H(pel - foot)] + [heading.vector_to_H(pos(n) - pel) for n in names])
         w = Wbkr(RobotKinematics.build(desc))
         out = np.zeros(21)
