@@ -63,6 +63,9 @@ class HandTip:
     """Cap centre in the hand-link frame [m]."""
     radius: float
     """Cap radius [m]."""
+    push_axis: FloatArray
+    """Unit vector, hand-link frame, from the wrist-yaw axis through the cap centre: a force
+    along it loads the small wrist motors (5 Nm) least, so the IK aligns it with the normal."""
 
 
 def hand_tip(desc: RobotDescription, side: Side) -> HandTip:
@@ -75,8 +78,9 @@ def hand_tip(desc: RobotDescription, side: Side) -> HandTip:
     w, x, y, z = g.quat_wxyz / np.linalg.norm(g.quat_wxyz)
     axis = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
     ends = [g.pos + axis * g.size[1], g.pos - axis * g.size[1]]
-    end = max(ends, key=lambda e: float(e[0]))
-    return HandTip(offset=np.asarray(end, dtype=float), radius=float(g.size[0]))
+    end = np.asarray(max(ends, key=lambda e: float(e[0])), dtype=float)
+    axis_local = end + body.pos  # the hand link sits at the flange offset from the wrist-yaw joint
+    return HandTip(offset=end, radius=float(g.size[0]), push_axis=axis_local / np.linalg.norm(axis_local))
 
 
 def add_tip_frames(kin: RobotKinematics) -> dict[str, HandTip]:
@@ -307,7 +311,62 @@ class _Arm:
     qidx: NDArray[np.intp]
     tip_id: int
     radius: float
+    push_axis: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0]))
     q_ik: FloatArray = field(default_factory=lambda: np.zeros(7))
+
+
+def make_arm(kin: RobotKinematics, side: Side, radius: float) -> _Arm:
+    """Index maps of one arm for `solve_arm_ik` (`kin` must have the tip frames)."""
+    idx = kin.desc.joint_indices(kin.desc.arm_joints(side))
+    tip = hand_tip(kin.desc, side)
+    return _Arm(side=side, idx=idx, vidx=kin.idx_v[idx], qidx=kin.idx_q[idx],
+                tip_id=kin.frame_id(TIP_FRAME.format(side=side)), radius=radius, push_axis=tip.push_axis)
+
+
+def solve_arm_ik(
+    kin: RobotKinematics,
+    data: pin.Data,
+    arm: _Arm,
+    q_pin: FloatArray,
+    q_arm0: FloatArray,
+    target: FloatArray,
+    axis: FloatArray,
+    q_posture: FloatArray,
+    *,
+    iters: int = 2,
+    damping: float = 1e-4,
+    orientation_weight: float = 0.15,
+    posture_weight: float = 0.1,
+) -> FloatArray:
+    """Damped least squares for an arm's cap centre at `target` with its x axis along `axis`.
+
+    The rest of the body stays at `q_pin`; iterations start from `q_arm0` (warm start at the
+    control rate). A pull towards `q_posture` acts only in the task's null space, so it never
+    biases the hand off its target (which would push on a surface).
+
+    Args:
+        data: a Pinocchio data object used as scratch (not the caller's main one).
+        target: cap-centre position [m], same frame as `q_pin`.
+        axis: desired direction of the hand's x axis (unit).
+    """
+    model = kin.model
+    q = q_pin.copy()
+    qa = np.array(q_arm0, dtype=float)
+    lo, hi = kin.desc.q_lower[arm.idx] + 0.02, kin.desc.q_upper[arm.idx] - 0.02
+    wo = orientation_weight
+    eye6, eye7 = np.eye(6), np.eye(7)
+    for _ in range(iters):
+        q[arm.qidx] = qa
+        pin.forwardKinematics(model, data, q)
+        pin.updateFramePlacement(model, data, arm.tip_id)
+        J = pin.computeFrameJacobian(model, data, q, arm.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, arm.vidx]
+        oMf = data.oMf[arm.tip_id]
+        E = np.concatenate([target - oMf.translation, wo * np.cross(oMf.rotation @ arm.push_axis, axis)])
+        Jw = np.vstack([J[:3], wo * J[3:]])
+        G = np.linalg.solve(Jw @ Jw.T + damping * eye6, Jw)  # (J J^T + l I)^-1 J
+        dq = G.T @ E + (eye7 - Jw.T @ G) @ (posture_weight * (q_posture - qa))
+        qa = np.clip(qa + dq, lo, hi)
+    return qa
 
 
 @dataclass(frozen=True)
@@ -374,6 +433,7 @@ class BracingController:
             qidx=self.kin.idx_q[idx],
             tip_id=self.kin.frame_id(TIP_FRAME.format(side=side)),
             radius=self.tips[side].radius,
+            push_axis=self.tips[side].push_axis,
         )
 
     def _tip_target_on(self, which: Literal["task", "support"], p_surface_H: FloatArray, gap: float) -> FloatArray:
@@ -403,31 +463,12 @@ class BracingController:
     def _solve_arm_ik(
         self, arm: _Arm, q_pin: FloatArray, q_arm0: FloatArray, target: FloatArray, axis: FloatArray, iters: int
     ) -> FloatArray:
-        """Damped least squares for the arm's cap centre at `target` with its x axis along `axis`."""
         cfg = self.cfg
-        model, data = self.kin.model, self.ik_data
-        q = q_pin.copy()
-        qa = np.array(q_arm0, dtype=float)
-        lo, hi = self.desc.q_lower[arm.idx] + 0.02, self.desc.q_upper[arm.idx] - 0.02
-        q_post = self.q_final[arm.idx]
-        wo = cfg.ik_orientation_weight
-        for _ in range(iters):
-            q[arm.qidx] = qa
-            pin.forwardKinematics(model, data, q)
-            pin.updateFramePlacement(model, data, arm.tip_id)
-            J = pin.computeFrameJacobian(model, data, q, arm.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, arm.vidx]
-            oMf = data.oMf[arm.tip_id]
-            x_axis = oMf.rotation[:, 0]
-            e_p = target - oMf.translation
-            e_o = np.cross(x_axis, axis)  # rotation that takes the hand axis onto `axis`
-            E = np.concatenate([e_p, wo * e_o])
-            Jw = np.vstack([J[:3], wo * J[3:]])
-            # Damped pseudo-inverse for the task; the posture pull acts only in its null space,
-            # so it never biases the hand away from the target (which would push on a surface).
-            G = np.linalg.solve(Jw @ Jw.T + cfg.ik_damping * np.eye(6), Jw)  # (JJ^T + l I)^-1 J
-            dq = G.T @ E + (np.eye(7) - Jw.T @ G) @ (cfg.ik_posture_weight * (q_post - qa))
-            qa = np.clip(qa + dq, lo, hi)
-        return qa
+        return solve_arm_ik(
+            self.kin, self.ik_data, arm, q_pin, q_arm0, target, axis, self.q_final[arm.idx], iters=iters,
+            damping=cfg.ik_damping, orientation_weight=cfg.ik_orientation_weight,
+            posture_weight=cfg.ik_posture_weight,
+        )
 
     def _solve_bow(self, q_ready: FloatArray) -> FloatArray:
         """A posture with the supporting hand `approach_gap` off its contact point and the CoM
@@ -461,7 +502,7 @@ class BracingController:
             c = self.kin.com(qp)
             return np.concatenate([
                 10.0 * (oMf.translation - target),
-                1.0 * (oMf.rotation[:, 0] - axis),
+                1.0 * (oMf.rotation @ s.push_axis - axis),
                 [10.0 * (c[0] - cfg.lean_bow)],
                 0.02 * (x - x0),
             ])

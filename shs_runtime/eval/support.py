@@ -78,8 +78,8 @@ def design_support_configuration(t: DesignTargets) -> tuple[FloatArray, tuple[fl
         return np.concatenate([
             10.0 * (ps.translation + off - ps_goal),
             10.0 * (pw.translation + off - pw_goal),
-            ps.rotation[:, 0] + n,
-            pw.rotation[:, 0] + n,
+            ps.rotation @ tips["left"].push_axis + n,
+            pw.rotation @ tips["right"].push_axis + n,
             [10.0 * (c[0] - t.lean)],
             0.05 * (x[:18] - x_nom[:18]),
         ])

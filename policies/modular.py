@@ -1,0 +1,201 @@
+"""The Modular baseline (paper Sec. IV-A): standing balance + working-arm IK + PI force loop.
+
+- Lower body: an upright stance (the default knees-bent pose) with stiff legs and the
+  quasi-static feedforward of standing on both feet, including the *measured* working-hand
+  force, recomputed at the measured configuration (a model-based stand-in for the robot's
+  onboard lower-body controller). No supporting-hand contact: the other arm stays at its
+  default pose.
+- Working arm: damped-least-squares IK (Pinocchio) to the commanded point, hand axis into
+  the surface, gravity feedforward.
+- Force: a PI loop moves the IK target along the task normal from the normal-force error
+  measured by the wrist F/T sensor (`state.wrench`). It is the only controller that reads it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from hal.types import RobotState
+from policies.bracing import (
+    TIP_FRAME,
+    SurfaceCalibration,
+    add_tip_frames,
+    make_arm,
+    smoothstep,
+    solve_arm_ik,
+    state_in_H,
+    yaw_of,
+)
+from policies.controller import ControllerContext, JointTargets, TaskCommand
+from shs_runtime.config import require
+from shs_runtime.errors import ConfigError
+from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
+from shs_runtime.robot.pinocchio_model import RobotKinematics
+from shs_runtime.robot.statics import solve_standing_statics
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModularConfig:
+    """Modular baseline settings."""
+
+    legs_kp_scale: float = 2.0
+    ankles_kp_scale: float = 10.0
+    waist_kp_scale: float = 4.0
+    arm_kp_scale: float = 4.0
+    """Working arm (same as the bracing controller's)."""
+    kd_scale: float = 2.0
+    kp_force: float = 5e-4
+    """PI proportional gain: target depth per newton of error [m/N]."""
+    ki_force: float = 4e-3
+    """PI integral gain [m/(N s)]."""
+    depth_limits: tuple[float, float] = (-0.03, 0.12)
+    """Clamp of the PI target depth behind the calibrated surface [m] (anti-windup)."""
+    force_filter_hz: float = 10.0
+    """First-order low-pass on the measured normal force [Hz]."""
+    force_margin: float = 1.0
+    """Aim this much above a non-zero command [N] (as the bracing controller does)."""
+    t_ready: float = 1.5
+    """Working hand to a point `approach_gap` off the surface before the first command [s]."""
+    t_reach: float = 1.0
+    approach_gap: float = 0.05
+    ik_iterations: int = 2
+
+    def validate(self, source: str) -> None:
+        for key in ("legs_kp_scale", "ankles_kp_scale", "waist_kp_scale", "arm_kp_scale", "kd_scale",
+                    "force_filter_hz", "t_ready", "t_reach"):
+            v = getattr(self, key)
+            require(v > 0, "must be > 0", source=source, key=key, found=v)
+        require(self.depth_limits[0] < self.depth_limits[1], "need low < high", source=source, key="depth_limits",
+                found=self.depth_limits)
+
+
+class ModularController:
+    """Upright stance + IK arm + PI normal-force loop on the wrist F/T sensor."""
+
+    name = "modular"
+
+    def __init__(
+        self,
+        calibration: SurfaceCalibration,
+        config: ModularConfig | None = None,
+        *,
+        desc: RobotDescription | None = None,
+        working_side: Side = "right",
+    ) -> None:
+        self.cfg = config or ModularConfig()
+        self.cfg.validate("ModularConfig")
+        self.cal = calibration
+        self.desc = desc or default_description()
+        self.kin = RobotKinematics.build(self.desc)
+        tips = add_tip_frames(self.kin)
+        self.ik_data = self.kin.model.createData()
+        self.side: Side = working_side
+        self.arm = make_arm(self.kin, working_side, tips[working_side].radius)
+        self.ft_id = self.kin.frame_id(f"{working_side}_wrist_ft")
+        self.tip_frame = TIP_FRAME.format(side=working_side)
+        self.pose = self.desc.keyframe_q("knees_bent_stand")
+        c = self.cfg
+        scale = np.array([
+            c.ankles_kp_scale if "ankle" in n else c.legs_kp_scale if ("hip" in n or "knee" in n)
+            else c.waist_kp_scale if n.startswith("waist") else c.arm_kp_scale if n.startswith(working_side) else 1.0
+            for n in self.desc.joint_names
+        ])
+        self.kp = self.desc.reference_kp * scale
+        self.kd = self.desc.reference_kd * np.sqrt(scale) * c.kd_scale
+        self.dt = 0.02
+        self._reset(self.pose)
+
+    def _reset(self, q: FloatArray) -> None:
+        self.t = 0.0
+        self.yaw0 = 0.0
+        self.q_start = np.array(q)
+        self.q_arm = self.q_start[self.arm.idx].copy()
+        self.depth = self.cfg.depth_limits[0]
+        self.integral = 0.0
+        self.f_filt = 0.0
+        self._t_first: float | None = None
+        self._reach_from: FloatArray | None = None
+        self.f_meas = 0.0
+
+    def reset(self, state: RobotState, context: ControllerContext) -> None:
+        if context.working_side != self.side:
+            raise ConfigError("working side differs from the one the controller was built for",
+                              source="ControllerContext", key="working_side", expected=self.side,
+                              found=context.working_side)
+        self.dt = context.control_dt
+        self._reset(np.array(state.q))
+        self.yaw0 = yaw_of(state.imu_quat)
+
+    @property
+    def ready_time(self) -> float:
+        """Controller time until the first command is taken [s]."""
+        return self.cfg.t_ready
+
+    def _target_on_plane(self, p_H: FloatArray, gap: float) -> FloatArray:
+        n, d = self.cal.task_normal_H, self.cal.task_distance
+        p = p_H - (n @ p_H + d) * n
+        return np.asarray(p + (self.arm.radius + gap) * n)
+
+    def measured_normal_force(self, state: RobotState, q_pin: FloatArray) -> float:
+        """Normal force on the hand from the wrist F/T, pushing positive [N] (0 without one)."""
+        if state.wrench is None:
+            return 0.0
+        R = self.kin.data.oMf[self.ft_id].rotation
+        return float(self.cal.task_normal_H @ (R @ np.asarray(state.wrench.force)))
+
+    def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:
+        c = self.cfg
+        self.t += self.dt
+        qp = state_in_H(self.kin, np.asarray(state.q), np.asarray(state.imu_quat), self.yaw0)
+        pin.forwardKinematics(self.kin.model, self.kin.data, qp)
+        pin.updateFramePlacements(self.kin.model, self.kin.data)
+        f = self.measured_normal_force(state, qp)
+        a_f = 1.0 - np.exp(-2.0 * np.pi * c.force_filter_hz * self.dt)
+        self.f_filt += a_f * (f - self.f_filt)
+        self.f_meas = self.f_filt
+        q_ref = self.pose.copy()
+        axis = -self.cal.task_normal_H
+        has_cmd = command is not None and command.p_hand_H is not None and self.t >= c.t_ready
+        if self.t < c.t_ready or not has_cmd:
+            # Arms to the default pose, then hold; the PI loop is idle.
+            a = smoothstep(self.t / c.t_ready)
+            q_ref = self.q_start + a * (self.pose - self.q_start)
+            self.q_arm = q_ref[self.arm.idx].copy()
+            self.integral = 0.0
+            self.depth = c.depth_limits[0]
+            self._t_first = None
+            target = None
+        else:
+            assert command is not None and command.p_hand_H is not None
+            p_cmd = np.asarray(command.p_hand_H, dtype=float)
+            if self._t_first is None:
+                self._t_first = self.t
+                pin.updateFramePlacement(self.kin.model, self.kin.data, self.arm.tip_id)
+                self._reach_from = self.kin.data.oMf[self.arm.tip_id].translation.copy()
+            tr = self.t - self._t_first
+            if tr < c.t_reach:
+                assert self._reach_from is not None
+                a = smoothstep(tr / c.t_reach)
+                target = self._reach_from + a * (self._target_on_plane(p_cmd, c.approach_gap) - self._reach_from)
+            else:
+                f_cmd = float(command.force)
+                f_goal = f_cmd + c.force_margin if f_cmd > 0 else 0.0
+                e = f_goal - self.f_filt
+                lo, hi = c.depth_limits
+                self.integral = float(np.clip(self.integral + c.ki_force * e * self.dt, lo, hi))
+                self.depth = float(np.clip(self.integral + c.kp_force * e, lo, hi))
+                target = self._target_on_plane(p_cmd, -self.depth)
+        if target is not None:
+            self.q_arm = solve_arm_ik(self.kin, self.ik_data, self.arm, qp, self.q_arm, target, axis,
+                                      self.pose[self.arm.idx], iters=c.ik_iterations)
+            q_ref[self.arm.idx] = self.q_arm
+        # Standing statics with the measured hand force (the surface pushes along its normal).
+        ext = {self.tip_frame: max(self.f_filt, 0.0) * self.cal.task_normal_H}
+        tau = solve_standing_statics(self.kin, qp, ext).tau
+        return JointTargets(q=q_ref + tau / self.kp, kp=self.kp, kd=self.kd, tau_ff=np.zeros(NUM_JOINTS))

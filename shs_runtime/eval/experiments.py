@@ -1,0 +1,419 @@
+"""Trials of the paper's experiments in the lockstep sim: set-up, recording, per-trial metrics.
+
+A trial is one sim run (`Runner` in lockstep) of one controller on one trajectory. Trials
+differ by seed: sensor noise (`SimConfig.noise`), task/support friction (+-10 %) and the
+robot's placement (+-5 mm, +-0.01 rad heading; the controller is told the nominal geometry, so
+this is also its calibration residual).
+
+Measured normal force (evaluation only): the sim-truth contact force of the task surface on
+the working hand, along the task normal (`SimTruth.hand_force`, the role of the paper's
+evaluation F/T sensor); counted only while the hand touches the task surface. Hand and
+shoulder positions: FK from the reported joint encoders and IMU in {H} (soles flat at the
+origin, heading latched at activation), as the paper reconstructs them on hardware. The hand
+position is the contact point of the hand's distal cap (cap centre minus radius x normal).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from hal.sim.backend import NoiseConfig, SimBackend, SimConfig
+from hal.sim.scene import SceneConfig
+from policies.bracing import (
+    TIP_FRAME,
+    BracingConfig,
+    BracingController,
+    add_tip_frames,
+    state_in_H,
+    yaw_of,
+)
+from policies.controller import Controller, TaskCommand
+from policies.modular import ModularController
+from shs_runtime.errors import UnknownNameError
+from shs_runtime.eval import metrics as M
+from shs_runtime.eval.support import bundled_region, support_reference, surface_calibration
+from shs_runtime.robot.description import default_description
+from shs_runtime.robot.pinocchio_model import RobotKinematics
+from shs_runtime.runner import Runner, RunnerConfig
+from shs_runtime.sinks import TickRecord
+from shs_runtime.tasks import FigureEight, RegionGeometry, StaticForceSteps, Window, world_to_H
+
+FloatArray = NDArray[np.float64]
+CONTROLLERS = ("bracing", "generic", "modular", "policy")
+Experiment = Literal["exp1", "exp2", "transfer", "main"]
+
+#: Where the Modular baseline stands (upright, unbraced: it must be closer to reach T1) [m].
+MODULAR_FOOT_MIDPOINT = (0.15, 0.0)
+#: Runner RAMP + HOLD before ACTIVE [s].
+RUNNER_PREP = 3.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialSpec:
+    """One trial."""
+
+    experiment: Experiment
+    controller: str
+    region: str = "T1"
+    position: str = "C"
+    """Experiment 1 target position (C, UL, UR, LL, LR)."""
+    force: float = 25.0
+    """Experiments 2/3: target force [N]."""
+    trial: int = 0
+    seed: int = 0
+    randomise: bool = True
+    bundle: str | None = None
+    levels: tuple[float, ...] = tuple(float(f) for f in range(0, 81, 10))
+    hold: float = 2.5
+    settle: float = 1.0
+    cycles: int = 4
+
+    @property
+    def key(self) -> str:
+        what = self.position if self.experiment == "exp1" else f"{self.force:g}N"
+        return f"{self.experiment}/{self.controller}/{self.region}/{what}/trial{self.trial}"
+
+
+@dataclass
+class TrialData:
+    """What one trial recorded (control rate, ACTIVE mode only) and its metrics."""
+
+    spec: TrialSpec
+    t: FloatArray
+    force: FloatArray
+    """Measured normal force (sim truth) [N]."""
+    target_force: FloatArray
+    contact: NDArray[np.bool_]
+    p_hand: FloatArray
+    """Working-hand contact point, {H} [m] (N, 3)."""
+    p_target: FloatArray
+    """Commanded position, {H} [m] (N, 3); NaN without a command."""
+    shoulder: FloatArray
+    """Working shoulder, {H} [m] (N, 3)."""
+    has_cmd: NDArray[np.bool_]
+    normal_H: FloatArray
+    windows: list[Window]
+    cycle_starts: list[float] = field(default_factory=list)
+    period: float = 8.0
+    fell: bool = False
+    wall_time_s: float = 0.0
+    sim_time_s: float = 0.0
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def in_window(self, w: Window) -> NDArray[np.bool_]:
+        return np.asarray((self.t >= w.t0) & (self.t < w.t1))
+
+
+class EvalSink:
+    """Records evaluation signals at the control rate from the state and the sim truth."""
+
+    def __init__(self, backend: SimBackend, task: Any, normal_world: FloatArray, working_side: str = "right") -> None:
+        self.backend = backend
+        self.task = task
+        self.n_world = np.asarray(normal_world, dtype=float)
+        self.side = working_side
+        self.kin = RobotKinematics.build(default_description())
+        tips = add_tip_frames(self.kin)
+        self.radius = tips[working_side].radius  # type: ignore[index]
+        self.tip = self.kin.frame_id(TIP_FRAME.format(side=working_side))
+        self.sh = self.kin.frame_id(f"{working_side}_shoulder_pitch_link")
+        self.yaw0: float | None = None
+        self.rows: list[tuple[Any, ...]] = []
+
+    def publish(self, r: TickRecord) -> None:
+        if r.mode != "active" or not r.control_tick:
+            if r.mode != "active":
+                self.yaw0 = None
+            return
+        st = r.state
+        if self.yaw0 is None:
+            self.yaw0 = yaw_of(st.imu_quat)
+        truth = self.backend.truth
+        on_task = truth.hand_contact[self.side] == "task_surface"
+        f = float(-(truth.hand_force[self.side] @ -self.n_world)) if on_task else 0.0
+        f = max(f, 0.0) if on_task else 0.0
+        qp = state_in_H(self.kin, np.asarray(st.q), np.asarray(st.imu_quat), self.yaw0)
+        pin.forwardKinematics(self.kin.model, self.kin.data, qp)
+        pin.updateFramePlacement(self.kin.model, self.kin.data, self.tip)
+        pin.updateFramePlacement(self.kin.model, self.kin.data, self.sh)
+        cmd: TaskCommand | None = self.task(r.t)
+        p_t = np.full(3, np.nan) if cmd is None or cmd.p_hand_H is None else np.asarray(cmd.p_hand_H)
+        n_H = self.n_world  # zero nominal heading: {H} axes = world axes
+        p_hand = self.kin.data.oMf[self.tip].translation - self.radius * n_H
+        self.rows.append((
+            r.t, f, 0.0 if cmd is None else float(cmd.force), on_task, p_hand.copy(), p_t,
+            self.kin.data.oMf[self.sh].translation.copy(), cmd is not None,
+        ))
+
+    def close(self) -> None:
+        pass
+
+
+def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
+    rng = np.random.default_rng(10_000 + spec.seed)
+    scene = SceneConfig()
+    if not spec.randomise:
+        return SimConfig(scene=scene, initial_base_xy=foot)
+    ts, ss = scene.task_surface, scene.support_surface
+    scene = dataclasses.replace(
+        scene,
+        task_surface=dataclasses.replace(ts, friction=ts.friction * float(rng.uniform(0.9, 1.1))),
+        support_surface=dataclasses.replace(ss, friction=ss.friction * float(rng.uniform(0.9, 1.1))),
+    )
+    dxy = rng.uniform(-0.005, 0.005, 2)
+    return SimConfig(
+        scene=scene,
+        noise=NoiseConfig(q=5e-4, dq=0.02, gyro=0.005, acc=0.05, wrench_force=0.5),
+        initial_base_xy=(foot[0] + float(dxy[0]), foot[1] + float(dxy[1])),
+        initial_yaw=float(rng.uniform(-0.01, 0.01)),
+        seed=spec.seed,
+    )
+
+
+def region_geometry(region_name: str, foot: tuple[float, float]) -> RegionGeometry:
+    reg = bundled_region(region_name)
+    return RegionGeometry(
+        centre_H=world_to_H(reg.task.centre, foot), u_H=np.asarray(reg.task.u), v_H=np.asarray(reg.task.v),
+        normal_H=np.asarray(reg.task.normal), half_size=(float(reg.task.half_size[0]), float(reg.task.half_size[1])),
+    )
+
+
+def make_controller(name: str, region_name: str, bundle: str | None = None) -> tuple[Controller, tuple[float, float], float]:
+    """(controller, foot midpoint [m], time until it takes commands [s]) for a region."""
+    reg = bundled_region(region_name)
+    if name in ("bracing", "generic"):
+        variant = "shs" if name == "bracing" else "generic"
+        ref = support_reference(reg, variant)
+        cal = surface_calibration(reg, ref.foot_midpoint_world)
+        ctrl = BracingController(ref, cal, BracingConfig(variant=variant))  # type: ignore[arg-type]
+        return ctrl, ref.foot_midpoint_world, ctrl.ready_time
+    if name == "modular":
+        cal = surface_calibration(reg, MODULAR_FOOT_MIDPOINT)
+        mod = ModularController(cal)
+        return mod, MODULAR_FOOT_MIDPOINT, mod.ready_time
+    if name == "policy":
+        from policies.bundle import load_bundle
+        from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
+        from policies.dual_policy import SurfaceCalibration as PolicyCalibration
+        from shs_runtime.errors import ConfigError
+
+        if bundle is None:
+            raise ConfigError("--controller policy needs a bundle", source="argument", key="--bundle",
+                              expected="a policy bundle directory")
+        ref = support_reference(reg, "shs")
+        cal = surface_calibration(reg, ref.foot_midpoint_world)
+        pcfg = DualPolicyConfig(
+            calibration=PolicyCalibration(d_hat=cal.support_distance,
+                                          n_S_H=tuple(float(v) for v in cal.support_normal_H)),  # type: ignore[arg-type]
+            support=SupportReference(joint_q=tuple(float(v) for v in ref.q_support)),
+        )
+        return DualPolicyController(load_bundle(bundle), pcfg), ref.foot_midpoint_world, 2.0
+    raise UnknownNameError("controller", name, CONTROLLERS)
+
+
+def build_task(spec: TrialSpec, foot: tuple[float, float], ready: float) -> StaticForceSteps | FigureEight:
+    geo = region_geometry(spec.region, foot)
+    t_start = RUNNER_PREP + ready + 0.2
+    if spec.experiment == "exp1":
+        return StaticForceSteps(position_H=geo.position(spec.position), normal_H=geo.normal_H, levels=spec.levels,
+                                hold=spec.hold, settle=spec.settle, t_start=t_start)
+    return FigureEight(region=geo, force=spec.force, cycles=spec.cycles, t_start=t_start)
+
+
+def run_trial(spec: TrialSpec) -> TrialData:
+    """Run one trial in lockstep and compute its metrics."""
+    import time
+
+    ctrl, foot, ready = make_controller(spec.controller, spec.region, spec.bundle)
+    task = build_task(spec, foot, ready)
+    sim_cfg = _randomised(spec, foot)
+    backend = SimBackend(sim_cfg)
+    n_world = np.asarray(sim_cfg.scene.task_surface.unit_normal())
+    sink = EvalSink(backend, task, n_world)
+    runner = Runner(backend, controller=ctrl, task=task, inline_sinks=[sink],
+                    config=RunnerConfig(finally_damping_s=0.05))
+    duration = task.t_end + 0.5
+    w0 = time.perf_counter()
+    summary = runner.run(duration, handle_signals=False)
+    wall = time.perf_counter() - w0
+    rows = sink.rows
+    data = TrialData(
+        spec=spec,
+        t=np.array([r[0] for r in rows]),
+        force=np.array([r[1] for r in rows]),
+        target_force=np.array([r[2] for r in rows]),
+        contact=np.array([r[3] for r in rows], dtype=bool),
+        p_hand=np.array([r[4] for r in rows]).reshape(-1, 3),
+        p_target=np.array([r[5] for r in rows]).reshape(-1, 3),
+        shoulder=np.array([r[6] for r in rows]).reshape(-1, 3),
+        has_cmd=np.array([r[7] for r in rows], dtype=bool),
+        normal_H=n_world,
+        windows=task.windows(),
+        cycle_starts=task.cycle_starts() if isinstance(task, FigureEight) else [],
+        period=task.period if isinstance(task, FigureEight) else 0.0,
+        fell=bool(summary.fell or summary.final_mode == "damping"),
+        wall_time_s=wall,
+        sim_time_s=summary.duration_s,
+    )
+    data.metrics = trial_metrics(data)
+    return data
+
+
+def trial_metrics(d: TrialData) -> dict[str, Any]:
+    """Per-trial metrics: Exp. 1 level results or Exp. 2 errors, plus the episode criteria."""
+    out: dict[str, Any] = {"fell": d.fell}
+    if d.spec.experiment == "exp1":
+        levels = [w.force for w in d.windows]
+        res = []
+        max_f = 0.0
+        for k, w in enumerate(d.windows):
+            m = d.in_window(w)
+            nxt = levels[k + 1] if k + 1 < len(levels) else w.force + (levels[1] - levels[0] if len(levels) > 1 else 10.0)
+            lr = M.level_sustained(d.force[m], w.force, nxt)
+            if d.fell:
+                lr = M.LevelResult(level=lr.level, mean=lr.mean, std=lr.std, sustained=False)
+            res.append(lr)
+            if not d.fell:
+                max_f = max(max_f, M.max_sustained_force(d.t[m], d.force[m]))
+        out["levels"] = levels
+        out["level_mean"] = [r.mean for r in res]
+        out["level_std"] = [r.std for r in res]
+        out["sustained"] = [r.sustained for r in res]
+        out["max_sustained_1s"] = max_f
+        return out
+    w = d.windows[0]
+    m = d.in_window(w)
+    e_p = d.p_hand[m] - d.p_target[m]
+    out["e_f"] = M.rms_force_error(d.force[m], d.target_force[m])
+    out["e_tan"] = M.rms_tangential_error(e_p, d.normal_H) if m.any() else float("nan")
+    out["mean_force"] = float(d.force[m].mean()) if m.any() else float("nan")
+    out["contact_fraction"] = float(d.contact[m].mean()) if m.any() else 0.0
+    out["wobble"] = M.shoulder_wobble(d.t, d.shoulder, d.cycle_starts, d.period)
+    cm = m & d.contact
+    out["shoulder_rms_speed"] = M.rms_speed(d.t[cm], d.shoulder[cm]) if cm.sum() > 2 else float("nan")
+    cmd = d.has_cmd
+    ep = M.episode_success(d.t[cmd], d.contact[cmd], d.force[cmd], d.target_force[cmd],
+                           M.tangential(d.p_hand[cmd] - d.p_target[cmd], d.normal_H)
+                           if cmd.any() else np.zeros((0, 3)), d.fell)
+    out["has_window"] = ep.has_window
+    out["hold_ratio"] = ep.hold_ratio
+    out["success"] = ep.success
+    out["force_mae"] = ep.force_mae
+    out["position_mae"] = ep.position_mae
+    return out
+
+
+def exp_specs(experiment: Experiment, controller: str, *, trials: int = 3, bundle: str | None = None,
+              forces: tuple[float, ...] | None = None, regions: tuple[str, ...] | None = None,
+              positions: tuple[str, ...] = ("C", "UL", "UR", "LL", "LR"), cycles: int = 4) -> list[TrialSpec]:
+    """All trials of an experiment for one controller; seeds are shared across controllers
+    (trial k of every controller sees the same randomisation: paired comparisons)."""
+    specs: list[TrialSpec] = []
+    if experiment == "exp1":
+        for p in positions:
+            for k in range(trials):
+                specs.append(TrialSpec(experiment="exp1", controller=controller, position=p, trial=k,
+                                       seed=1000 * (1 + positions.index(p)) + k, bundle=bundle))
+    elif experiment in ("exp2", "transfer"):
+        fs = forces or ((10.0, 25.0, 40.0, 55.0, 70.0) if experiment == "exp2" else (10.0, 25.0, 40.0, 55.0))
+        regs = regions or (("T1",) if experiment == "exp2" else ("T2", "T3"))
+        for r in regs:
+            for f in fs:
+                for k in range(trials):
+                    specs.append(TrialSpec(experiment=experiment, controller=controller, region=r, force=f,
+                                           trial=k, seed=int(f) * 100 + k + (0 if r == "T1" else 50), bundle=bundle,
+                                           cycles=cycles))
+    else:
+        raise UnknownNameError("experiment", experiment, ("exp1", "exp2", "transfer"))
+    return specs
+
+
+def run_many(specs: list[TrialSpec], jobs: int = 1, progress: bool = True) -> list[TrialData]:
+    """Run trials, `jobs` processes in parallel, with a progress bar."""
+    from tqdm import tqdm
+
+    out: list[TrialData] = []
+    if jobs <= 1:
+        for s in tqdm(specs, disable=not progress, desc="trials", unit="trial"):
+            out.append(run_trial(s))
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+        futs = {ex.submit(run_trial, s): s for s in specs}
+        for fu in tqdm(as_completed(futs), total=len(futs), disable=not progress, desc="trials", unit="trial"):
+            out.append(fu.result())
+    order = {s.key: i for i, s in enumerate(specs)}
+    out.sort(key=lambda d: order[d.spec.key])
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# the main job: a braced figure-eight at 25 N on T1
+# ---------------------------------------------------------------------------------------
+@dataclass
+class MainJob:
+    """`shs-run --backend sim` with no arguments: bracing on T1, figure-eight at 25 N."""
+
+    force: float = 25.0
+    region: str = "T1"
+    cycles: int = 4
+    spec: TrialSpec = field(init=False)
+    controller: Controller = field(init=False)
+    task: FigureEight = field(init=False)
+    foot: tuple[float, float] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.spec = TrialSpec(experiment="main", controller="bracing", region=self.region, force=self.force,
+                              randomise=False, cycles=self.cycles)
+        self.controller, self.foot, ready = make_controller("bracing", self.region)
+        task = build_task(self.spec, self.foot, ready)
+        assert isinstance(task, FigureEight)
+        self.task = task
+
+    @property
+    def duration(self) -> float:
+        """Run time that covers the whole trajectory [s]."""
+        return self.task.t_end + 0.5
+
+    def sim_config(self, base: SimConfig) -> SimConfig:
+        """The run's sim config with the robot placed at the support configuration's feet."""
+        return dataclasses.replace(base, initial_base_xy=self.foot)
+
+    def sink(self, backend: SimBackend) -> EvalSink:
+        self._sink = EvalSink(backend, self.task, np.asarray(backend.config.scene.task_surface.unit_normal()))
+        return self._sink
+
+    def result(self, fell: bool = False) -> dict[str, Any]:
+        s = self._sink
+        rows = s.rows
+        d = TrialData(
+            spec=self.spec, t=np.array([r[0] for r in rows]), force=np.array([r[1] for r in rows]),
+            target_force=np.array([r[2] for r in rows]), contact=np.array([r[3] for r in rows], dtype=bool),
+            p_hand=np.array([r[4] for r in rows]).reshape(-1, 3), p_target=np.array([r[5] for r in rows]).reshape(-1, 3),
+            shoulder=np.array([r[6] for r in rows]).reshape(-1, 3), has_cmd=np.array([r[7] for r in rows], dtype=bool),
+            normal_H=s.n_world, windows=self.task.windows(), cycle_starts=self.task.cycle_starts(),
+            period=self.task.period, fell=fell,
+        )
+        return trial_metrics(d)
+
+    def format(self, m: dict[str, Any]) -> str:
+        return (f"  task         bracing, {self.region}, figure-eight at {self.force:g} N, "
+                f"{self.cycles - self.task.skip_cycles} evaluated cycles\n"
+                f"  e_f          {m['e_f']:.2f} N   (paper SHS at 25 N: 3.3 N)\n"
+                f"  e_tan        {100 * m['e_tan']:.2f} cm  (paper SHS at 25 N: 3.1 cm)\n"
+                f"  contact      {100 * m['contact_fraction']:.1f} % of the steady window, "
+                f"mean force {m['mean_force']:.1f} N")
+
+
+def save_npz(d: TrialData, path: Path) -> None:
+    np.savez_compressed(path, t=d.t, force=d.force, target_force=d.target_force, contact=d.contact,
+                        p_hand=d.p_hand, p_target=d.p_target, shoulder=d.shoulder)
