@@ -661,22 +661,32 @@ def _compare_lists(
     expected: tuple[str, ...] | list[str], found: tuple[str, ...] | list[str],
     file: str, key: str, src: str,
 ) -> None:
+    """Refuse unless the manifest's names (`expected`) equal the ONNX file's (`found`)."""
     expected, found = list(expected), list(found)
     if expected == found:
         return
     if sorted(expected) == sorted(found):
         diff = [i for i, (e, f) in enumerate(zip(expected, found, strict=True)) if e != f]
-        pairs = ", ".join(f"[{i}] manifest '{expected[i]}' vs ONNX '{found[i]}'" for i in diff[:4])
+        swap = (
+            f"swapped: {expected[diff[0]]} <-> {expected[diff[1]]}"
+            if len(diff) == 2 and expected[diff[0]] == found[diff[1]]
+            else f"{len(diff)} positions differ"
+        )
         raise ContractMismatchError(
-            f"same joints in a different order ({len(diff)} positions differ: {pairs}); "
-            f"the manifest {src} disagrees with the joint order the network was exported with",
-            source=file, key=key, expected=expected, found=found,
+            f"same joints in a different order ({swap}): the manifest {src} disagrees with the "
+            "joint order the network was exported with",
+            source=file, key=key,
+            expected="manifest order " + ", ".join(f"[{i}] {expected[i]}" for i in diff[:6]),
+            found="ONNX order " + ", ".join(f"[{i}] {found[i]}" for i in diff[:6]),
         )
     i = next(i for i in range(max(len(expected), len(found)))
              if i >= len(expected) or i >= len(found) or expected[i] != found[i])
     raise ContractMismatchError(
-        f"joint lists differ from the manifest {src} (first at [{i}])",
-        source=file, key=key, expected=expected, found=found,
+        f"joint lists differ from the manifest {src} ({len(expected)} vs {len(found)} names, "
+        f"first difference at [{i}])",
+        source=file, key=key,
+        expected=expected[i] if i < len(expected) else "<end of list>",
+        found=found[i] if i < len(found) else "<end of list>",
     )
 
 
