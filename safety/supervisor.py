@@ -1,16 +1,27 @@
 """The safety supervisor: independent watchdogs, escalating and latching verdicts.
 
-Every PD tick the runner calls `Supervisor.check(state, command, tick)` with the latest state
-and the command about to be written. Each `Watchdog` returns a `Verdict`; the supervisor keeps
-the most severe level seen since the last operator `reset()` (verdicts latch: a fault that
-clears by itself does not release the robot), and records an `Event` whenever a watchdog's
-level changes.
+Every PD tick the runner calls the supervisor twice:
+
+1. `check_state(state, tick)` on the latest accepted state, before the controller runs (a
+   state fault skips the controller), and
+2. `check_command(state, command, tick)` on the command about to be written.
+
+Each `Watchdog` returns a `Verdict` (a level, a reason and the values that led to it). The
+supervisor keeps the most severe level seen since the last operator `reset()`: verdicts latch,
+so a fault that clears by itself does not release the robot. Watchdogs whose quantity recovers
+(temperature, torque) apply hysteresis to their own level, and keep that memory through a reset:
+a reset while a motor is still hot re-latches at once. Every change of a watchdog's level is an
+`Event` with the tick, the watchdog, the values and the runner's reaction.
+
+E-stop inputs (keyboard, Zenoh, remote) go through `EStop`, which any thread may trigger; the
+next `check_state` latches damping. A watchdog that raises is itself a fault (damping).
 """
 
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterable, Sequence
+import threading
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -24,13 +35,33 @@ class Level(enum.IntEnum):
     WARN = 1
     """Report only."""
     DERATE = 2
-    """Scale down the working-hand force command and torque-heavy targets."""
+    """Scale down the working-hand force command and the working arm's torque."""
     SOFT_STOP = 3
-    """Ramp to a safe hold pose (withdraw the working arm first when braced)."""
+    """Ramp to the safe hold pose (withdraw the working arm first when braced), then hold."""
     DAMP = 4
     """kp = 0, kd > 0, tau = 0 on every joint."""
     PASSIVE = 5
-    """Motors off."""
+    """Motors disabled."""
+
+
+REACTION: dict[Level, str] = {
+    Level.OK: "none",
+    Level.WARN: "report",
+    Level.DERATE: "derate",
+    Level.SOFT_STOP: "soft_stop",
+    Level.DAMP: "damp",
+    Level.PASSIVE: "passive",
+}
+"""What the runner does at each latched level."""
+
+
+class Phase(enum.Enum):
+    """When in the tick a watchdog runs."""
+
+    STATE = "state"
+    """On the accepted state, before the controller."""
+    COMMAND = "command"
+    """On the command about to be written."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,7 +70,10 @@ class Verdict:
 
     level: Level
     reason: str = ""
-    values: dict[str, Any] = field(default_factory=dict)
+    values: Mapping[str, Any] = field(default_factory=dict)
+    """The numbers behind the verdict (plain floats, ints and strings)."""
+    derate: float = 1.0
+    """With `Level.DERATE`: the scale in (0, 1] this watchdog asks for."""
 
 
 OK = Verdict(Level.OK)
@@ -55,7 +89,9 @@ class Event:
     level: Level
     previous: Level
     reason: str
-    values: dict[str, Any]
+    values: Mapping[str, Any]
+    reaction: str
+    """The runner's reaction after this event (the latched level's `REACTION`)."""
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -65,7 +101,14 @@ class Event:
             "previous": self.previous.name.lower(),
             "reason": self.reason,
             "values": {k: _plain(v) for k, v in self.values.items()},
+            "reaction": self.reaction,
         }
+
+    def __str__(self) -> str:
+        return (
+            f"tick {self.tick}: {self.watchdog} {self.previous.name.lower()} -> {self.level.name.lower()}"
+            f" ({self.reason or 'cleared'}) -> {self.reaction}"
+        )
 
 
 def _plain(v: Any) -> Any:
@@ -79,51 +122,165 @@ class Watchdog(Protocol):
     """Small, independent check. `check` must be cheap: it runs at 200 Hz."""
 
     name: str
+    phase: Phase
 
     def check(self, state: RobotState, command: JointCommand | None, tick: int) -> Verdict: ...
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Operator reset: forget counts, keep the memory of physical quantities (hysteresis)."""
+
+
+@dataclass(slots=True)
+class LoopStatus:
+    """Facts about the loop that the runner updates every tick, for the timing watchdogs."""
+
+    controller_active: bool = False
+    """The external controller is in charge (ACTIVE): its targets must stay fresh."""
+    target_age_ticks: int = 0
+    """PD ticks since the controller's last new targets."""
+    overruns_in_row: int = 0
+    """Consecutive controller steps that exceeded their budget."""
+    last_step_s: float = 0.0
+    """Duration of the last finished controller step [s]."""
+    loop_overruns_in_row: int = 0
+    """Consecutive PD ticks that missed their deadline (wall clock only)."""
+    targets_rejected: bool = False
+    """The command sanitiser rejected this tick's targets (non-finite)."""
+
+
+class EStop:
+    """Thread-safe e-stop latch: any thread may `trigger`; only a supervisor reset releases it."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.engaged = False
+        """Read by the loop without the lock (a bool read is atomic)."""
+        self.sources: list[str] = []
+
+    def trigger(self, source: str) -> None:
+        """Engage (idempotent); `source` names the input (keyboard, zenoh, remote...)."""
+        with self._lock:
+            self.sources.append(source)
+            self.engaged = True
+
+    def release(self) -> None:
+        with self._lock:
+            self.engaged = False
+            self.sources.clear()
 
 
 class Supervisor:
-    """Runs watchdogs every tick; latches the worst level until `reset`."""
+    """Runs watchdogs every tick; latches the worst level (and the lowest derate) until `reset`."""
 
-    def __init__(self, watchdogs: Iterable[Watchdog]) -> None:
+    def __init__(
+        self,
+        watchdogs: Iterable[Watchdog],
+        *,
+        estop: EStop | None = None,
+        loop: LoopStatus | None = None,
+        max_events: int = 10000,
+    ) -> None:
         self.watchdogs: list[Watchdog] = list(watchdogs)
+        self.estop = estop or EStop()
+        self.loop = loop or LoopStatus()
+        self._state_wd = [(w, bool(getattr(w, "gate", False))) for w in self.watchdogs if w.phase is Phase.STATE]
+        """(watchdog, gate): after a gate watchdog damps, the rest of the state phase is skipped."""
+        self._command_wd = [w for w in self.watchdogs if w.phase is Phase.COMMAND]
         self.events: list[Event] = []
+        self.events_dropped = 0
+        self._max_events = max_events
+        self._new: list[Event] = []
         self._levels: dict[str, Level] = {w.name: Level.OK for w in self.watchdogs}
         self.latched: Level = Level.OK
         self.latched_reason: str = ""
+        self.derate: float = 1.0
+        """Lowest derate scale asked for since the last reset (1 = no derate)."""
+        self.trips = 0
+        """Latched escalations to SOFT_STOP or worse since the start of the run."""
+        self.resets = 0
 
-    def check(self, state: RobotState, command: JointCommand | None, tick: int) -> Level:
-        """Evaluate every watchdog; return the latched (worst since reset) level."""
-        for w in self.watchdogs:
-            v = w.check(state, command, tick)
-            prev = self._levels[w.name]
-            if v.level != prev:
-                self._levels[w.name] = v.level
-                self.events.append(Event(tick, w.name, v.level, prev, v.reason, v.values))
-            if v.level > self.latched:
-                self.latched = v.level
-                self.latched_reason = f"{w.name}: {v.reason}"
+    # -- per tick --------------------------------------------------------------------------
+    def check_state(self, state: RobotState, tick: int) -> Level:
+        """Run the state-phase watchdogs (and the e-stop); return the latched level."""
+        if self.estop.engaged and self._levels.get("estop", Level.OK) is not Level.DAMP:
+            src = ", ".join(self.estop.sources) or "unknown"
+            self._record(tick, "estop", Verdict(Level.DAMP, f"emergency stop ({src})", {"source": src}))
+        for w, gate in self._state_wd:
+            if self._run(w, state, None, tick) >= Level.DAMP and gate:
+                break  # a broken state is not judged further (and never reaches a filter)
         return self.latched
 
-    def trip(self, tick: int, source: str, level: Level, reason: str, values: dict[str, Any] | None = None) -> None:
-        """Raise the latched level from outside a watchdog (exceptions, e-stop inputs)."""
-        prev = self._levels.get(source, Level.OK)
-        self._levels[source] = level
-        self.events.append(Event(tick, source, level, prev, reason, values or {}))
-        if level > self.latched:
-            self.latched = level
-            self.latched_reason = f"{source}: {reason}"
+    def check_command(self, state: RobotState, command: JointCommand | None, tick: int) -> Level:
+        """Run the command-phase watchdogs on the command about to be written."""
+        for w in self._command_wd:
+            self._run(w, state, command, tick)
+        return self.latched
 
-    def reset(self) -> None:
-        """Operator reset: clear the latch and every watchdog's memory."""
+    def check(self, state: RobotState, command: JointCommand | None, tick: int) -> Level:
+        """Both phases (benchmarks and simple callers)."""
+        self.check_state(state, tick)
+        return self.check_command(state, command, tick)
+
+    def _run(self, w: Watchdog, state: RobotState, command: JointCommand | None, tick: int) -> Level:
+        try:
+            v = w.check(state, command, tick)
+        except Exception as exc:  # a broken watchdog is a fault, never a silent pass
+            v = Verdict(Level.DAMP, f"watchdog failed: {type(exc).__name__}: {exc}")
+        level = v.level
+        if level is not self._levels[w.name]:
+            self._record(tick, w.name, v)
+        elif level is Level.DERATE and v.derate < self.derate:
+            self.derate = max(v.derate, 0.0)
+        return level
+
+    def _record(self, tick: int, source: str, v: Verdict) -> None:
+        prev = self._levels.get(source, Level.OK)
+        self._levels[source] = v.level
+        if v.level > self.latched:
+            if v.level >= Level.SOFT_STOP:
+                self.trips += 1
+            self.latched = v.level
+            self.latched_reason = f"{source}: {v.reason}"
+        if v.level is Level.DERATE and v.derate < self.derate:
+            self.derate = max(v.derate, 0.0)
+        event = Event(tick, source, v.level, prev, v.reason, dict(v.values), REACTION[self.latched])
+        self._new.append(event)
+        if len(self.events) < self._max_events:
+            self.events.append(event)
+        else:
+            self.events_dropped += 1
+
+    # -- from outside the watchdogs --------------------------------------------------------
+    def trip(self, tick: int, source: str, level: Level, reason: str, values: Mapping[str, Any] | None = None) -> None:
+        """Raise the latched level from outside a watchdog (exceptions, signals); loop thread only."""
+        self._record(tick, source, Verdict(level, reason, values or {}))
+
+    def reset(self, tick: int = 0) -> None:
+        """Operator reset: release the e-stop, clear the latch and every watchdog's counts.
+
+        Watchdogs keep the memory of physical quantities (a hot motor stays hot), so the next
+        check re-latches anything that has not recovered.
+        """
+        self.estop.release()
         for w in self.watchdogs:
             w.reset()
         self._levels = dict.fromkeys(self._levels, Level.OK)
         self.latched = Level.OK
         self.latched_reason = ""
+        self.derate = 1.0
+        self.resets += 1
+        event = Event(tick, "operator", Level.OK, Level.OK, "reset", {}, REACTION[Level.OK])
+        self._new.append(event)
+        if len(self.events) < self._max_events:
+            self.events.append(event)
+
+    def drain_events(self) -> tuple[Event, ...]:
+        """Events since the last drain (the runner attaches them to the tick's record)."""
+        if not self._new:
+            return ()
+        out = tuple(self._new)
+        self._new.clear()
+        return out
 
     @property
     def levels(self) -> dict[str, Level]:
@@ -134,10 +291,12 @@ class Supervisor:
         return {
             "latched": self.latched.name.lower(),
             "reason": self.latched_reason,
+            "reaction": REACTION[self.latched],
+            "derate": self.derate,
+            "trips": self.trips,
+            "resets": self.resets,
+            "levels": {k: v.name.lower() for k, v in self._levels.items()},
             "watchdogs": [w.name for w in self.watchdogs],
             "events": [e.as_dict() for e in self.events],
+            "events_dropped": self.events_dropped,
         }
-
-
-def names(watchdogs: Sequence[Watchdog]) -> list[str]:
-    return [w.name for w in watchdogs]

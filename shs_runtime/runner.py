@@ -1,21 +1,31 @@
-"""The runner: a 200 Hz PD layer and a 50 Hz controller layer on one thread of control.
+"""The runner: a 200 Hz PD layer and a 50 Hz controller layer, supervised every tick.
 
 Every PD tick (5 ms)::
 
-    state   = backend.read()
-    level   = supervisor.check(state, last_command)     # latching
-    mode    = state machine (PASSIVE -> RAMP -> HOLD -> ACTIVE -> HOLD; fault -> DAMPING)
-    targets = controller.step(state, task(t))  every 4th tick, in ACTIVE
-    command = pd_layer.command(targets, state, mode)    # checks, clamps, rate limits
+    state   = frames.accept(backend.read())          # repeated / backwards ticks dropped
+    level   = supervisor.check_state(state)          # latching; e-stop; may skip the controller
+    mode    = react(level)                           # DAMPING / PASSIVE / SOFT_STOP
+    targets = per mode: ramp, hold, soft-stop blend, or the ACTIVE controller's latest
+    targets = derate(targets)                        # working arm, force command
+    command = sanitiser.command(targets)             # finite, clamped, rate-limited
+    level   = supervisor.check_command(state, command)   # expiry, overruns, rejected targets
     backend.write(command); sinks.publish(record); clock.wait_next()
 
+Modes: PASSIVE -> RAMP -> HOLD -> ACTIVE -> HOLD; SOFT_STOP (a blend to the hold pose, then
+HOLD); DAMPING and PASSIVE (motors off) after a fault. Latched levels clear only on an
+operator reset (`request_reset`), which re-engages through RAMP after the engage check.
+
+The ACTIVE controller runs on a worker thread (`shs_runtime.executor`): the PD layer keeps
+the last targets while it computes, counts its overruns, and damps when its targets expire.
 Whatever ends the loop (duration, stop request, exception, Ctrl-C, SIGTERM), the `finally`
-block sends damping for `finally_damping_s` and closes the backend and the sinks.
+path sends damping for `finally_damping_s` and closes the backend and the sinks.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
+import math
 import signal
 import threading
 import time
@@ -31,12 +41,17 @@ from hal.backend import Backend, Lifecycle, LockstepBackend
 from hal.types import JointCommand, RobotState
 from policies.controller import Controller, ControllerContext, JointTargets, TaskCommand
 from policies.hold import HoldController
+from safety.command import CommandSanitiser
+from safety.config import SafetyConfig
+from safety.frames import FrameGate
+from safety.reactions import DerateFilter, Gains, SoftStop, smoothstep
 from safety.supervisor import Level, Supervisor
-from safety.watchdogs import SafetyConfig, default_watchdogs, tilt_of
+from safety.watchdogs import build_supervisor, tilt_of
 from shs_runtime.clock import Clock, SimClock, WallClock
 from shs_runtime.config import require
 from shs_runtime.errors import ShsError
-from shs_runtime.robot.description import RobotDescription, default_description
+from shs_runtime.executor import ControllerExecutor
+from shs_runtime.robot.description import RobotDescription, Side, default_description, other_side
 from shs_runtime.robot.pinocchio_model import RobotKinematics
 from shs_runtime.sinks import AsyncSink, Sink, TickRecord
 from shs_runtime.timing import TimingStats
@@ -44,22 +59,27 @@ from shs_runtime.timing import TimingStats
 FloatArray = NDArray[np.float64]
 TaskFn = Callable[[float], TaskCommand | None]
 
+__all__ = ["EngageRefused", "Mode", "PdLayer", "RunSummary", "Runner", "RunnerConfig", "TaskFn", "smoothstep"]
+
 
 class Mode(enum.Enum):
     PASSIVE = "passive"
+    """Motors off: before engaging, and after a PASSIVE-level fault."""
     RAMP = "ramp"
     HOLD = "hold"
     ACTIVE = "active"
+    SOFT_STOP = "soft_stop"
+    """Blending to the hold pose after a SOFT_STOP-level fault (then HOLD, latched)."""
     DAMPING = "damping"
 
 
-class EngageRefused(ShsError):
+class EngageRefused(ShsError):  # noqa: N818 - public name, reads as the event
     """The start pose is too far from the default pose, or the robot is tilted."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class RunnerConfig:
-    """Loop rates, ramp and engage limits."""
+    """Loop rates, ramp and engage limits, the PD layer's command limits, safety thresholds."""
 
     pd_rate_hz: float = 200.0
     """PD layer rate [Hz]."""
@@ -76,78 +96,81 @@ class RunnerConfig:
     engage_max_tilt: float = 0.3
     """Refuse to engage if the pelvis is tilted more than this [rad]."""
     damping_kd: float = 5.0
-    """kd of the damping reaction [Nm s/rad]."""
+    """kd of the damping reaction [Nm s/rad] (common G1 practice: 3..8)."""
     finally_damping_s: float = 0.5
     """Damping sent repeatedly when the loop ends [s]."""
-    max_target_step: float = 0.25
-    """Cap on the change of a position target per PD tick [rad]."""
+    max_target_step: float = 0.05
+    """Cap on the change of a position target per PD tick [rad] (0.05 = 10 rad/s)."""
     limit_margin: float = 0.02
     """Targets are clamped to the joint limits minus this margin [rad]."""
+    max_gain_scale: float = 25.0
+    """kp and kd are capped at this multiple of the reference gains."""
+    controller_thread: bool = True
+    """Run the ACTIVE controller on a worker thread (a stalled controller can not stall the PD
+    layer); False calls it inline (no overrun or stall protection)."""
+    controller_wait_s: float = 0.003
+    """Wall clock: the longest the submitting tick waits for the controller [s]."""
+    lockstep_stall_s: float = 1.0
+    """Lockstep: wall time after which a controller step counts as stalled [s]."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def validate(self, source: str) -> None:
         require(self.pd_rate_hz > 0, "must be > 0", source=source, key="pd_rate_hz", found=self.pd_rate_hz)
-        require(self.control_decimation >= 1, "must be >= 1", source=source, key="control_decimation", found=self.control_decimation)
+        require(
+            self.control_decimation >= 1,
+            "must be >= 1",
+            source=source,
+            key="control_decimation",
+            found=self.control_decimation,
+        )
         require(self.ramp_duration > 0, "must be > 0", source=source, key="ramp_duration", found=self.ramp_duration)
         require(self.hold_duration >= 0, "must be >= 0", source=source, key="hold_duration", found=self.hold_duration)
+        require(0 < self.damping_kd <= 20, "must be in (0, 20]", source=source, key="damping_kd", found=self.damping_kd)
+        require(
+            self.finally_damping_s >= 0,
+            "must be >= 0",
+            source=source,
+            key="finally_damping_s",
+            found=self.finally_damping_s,
+        )
+        require(
+            self.max_target_step > 0, "must be > 0", source=source, key="max_target_step", found=self.max_target_step
+        )
+        require(
+            0 <= self.limit_margin < 0.2,
+            "must be in [0, 0.2)",
+            source=source,
+            key="limit_margin",
+            found=self.limit_margin,
+        )
+        require(self.max_gain_scale > 0, "must be > 0", source=source, key="max_gain_scale", found=self.max_gain_scale)
+        require(
+            self.controller_wait_s >= 0,
+            "must be >= 0",
+            source=source,
+            key="controller_wait_s",
+            found=self.controller_wait_s,
+        )
+        require(
+            self.lockstep_stall_s > 0, "must be > 0", source=source, key="lockstep_stall_s", found=self.lockstep_stall_s
+        )
 
     @property
     def pd_period(self) -> float:
         return 1.0 / self.pd_rate_hz
 
 
-def smoothstep(x: float) -> float:
-    """Quintic 0->1 blend with zero velocity and acceleration at both ends."""
-    x = min(max(x, 0.0), 1.0)
-    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
-
-
-class PdLayer:
-    """Turns controller targets into the command written to the backend.
-
-    Non-finite targets are rejected as a whole (the previous command is kept and the caller is
-    told); position targets are clamped to the limits minus a margin and rate-limited.
-    """
+class PdLayer(CommandSanitiser):
+    """The runner's command sanitiser, configured from `RunnerConfig` (see `safety.command`)."""
 
     def __init__(self, desc: RobotDescription, cfg: RunnerConfig) -> None:
-        self.lower = desc.q_lower + cfg.limit_margin
-        self.upper = desc.q_upper - cfg.limit_margin
-        self.effort = desc.effort_limit
-        self.max_step = cfg.max_target_step
-        self.damping_kd = cfg.damping_kd
-        self._last_q: FloatArray | None = None
-        self._last: tuple[JointTargets, JointCommand] | None = None
-
-    def reset(self) -> None:
-        self._last_q = None
-        self._last = None
-
-    def command(self, targets: JointTargets) -> JointCommand | None:
-        """The command for `targets`, or None if they are not finite."""
-        if self._last is not None and self._last[0] is targets:
-            # Same targets as last tick and already reached (not rate-limited): reuse.
-            return self._last[1]
-        if not targets.is_finite():
-            return None
-        q_goal = np.clip(targets.q, self.lower, self.upper)
-        q = q_goal
-        if self._last_q is not None:
-            q = self._last_q + np.clip(q_goal - self._last_q, -self.max_step, self.max_step)
-        self._last_q = q
-        cmd = JointCommand(
-            q=q,
-            dq=targets.dq,
-            kp=np.maximum(targets.kp, 0.0),
-            kd=np.maximum(targets.kd, 0.0),
-            tau_ff=np.clip(targets.tau_ff, -self.effort, self.effort),
+        super().__init__(
+            desc,
+            limit_margin=cfg.limit_margin,
+            max_step=cfg.max_target_step,
+            max_gain_scale=cfg.max_gain_scale,
+            damping_kd=cfg.damping_kd,
         )
-        self._last = (targets, cmd) if np.array_equal(q, q_goal) else None
-        return cmd
-
-    def damping(self, state: RobotState) -> JointCommand:
-        self._last_q = None
-        self._last = None
-        return JointCommand.damping(state.q, self.damping_kd)
 
 
 @dataclass
@@ -172,7 +195,9 @@ class RunSummary:
     """Pelvis height above the feet from joint encoders + IMU (both backends) [m]."""
     fell: bool
     faults: list[dict[str, Any]]
+    """Events at SOFT_STOP or worse."""
     safety: dict[str, Any]
+    """Supervisor state: latched level and reason, every event, frame counts, its own cost."""
     sinks: dict[str, Any]
     truth: dict[str, Any] = field(default_factory=dict)
     """Sim ground truth (sim backend only), for evaluation."""
@@ -180,6 +205,9 @@ class RunSummary:
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
+
+
+_PASSIVE = JointCommand.passive()
 
 
 class Runner:
@@ -200,25 +228,42 @@ class Runner:
         working_side: str = "right",
     ) -> None:
         self.backend = backend
-        self.config = config or RunnerConfig()
+        self.config = cfg = config or RunnerConfig()
         self.desc = desc or default_description()
         self.hold = HoldController(self.desc)
         self.controller: Controller = controller or self.hold
         if clock is None:
             if isinstance(backend, LockstepBackend) and backend.capabilities.supports_lockstep:
-                clock = SimClock(backend, self.config.pd_period)
+                clock = SimClock(backend, cfg.pd_period)
             else:
-                clock = WallClock(self.config.pd_period)
+                clock = WallClock(cfg.pd_period)
         self.clock = clock
-        self.supervisor = supervisor or Supervisor(default_watchdogs(self.config.safety))
+        self._lockstep = isinstance(clock, SimClock)
+        self.supervisor = supervisor or build_supervisor(
+            cfg.safety, self.desc, pd_period=cfg.pd_period, control_decimation=cfg.control_decimation
+        )
+        self.estop = self.supervisor.estop
+        """E-stop latch: `runner.estop.trigger(source)` from any thread damps at the next tick."""
+        self.loop = self.supervisor.loop
+        self.frames = FrameGate()
         self.task = task
         self._sinks = [AsyncSink(s) for s in sinks]
         self._inline = list(inline_sinks)
-        self.pd = PdLayer(self.desc, self.config)
+        self.pd = PdLayer(self.desc, cfg)
         self.kin = RobotKinematics.build(self.desc)
         self.working_side = working_side
+        side: Side = "left" if working_side == "left" else "right"
+        self._working = self.desc.joint_indices(self.desc.arm_joints(side))
+        self._supporting = self.desc.joint_indices(self.desc.arm_joints(other_side(side)))
+        rc = cfg.safety.reactions
+        self.derate = DerateFilter(rc.derate_rate, cfg.pd_period)
+        self._derate_min = 1.0
+        self._budget_ticks = max(1, math.ceil(cfg.safety.timing.controller_budget_s / cfg.pd_period - 1e-9))
+        self._executor: ControllerExecutor | None = None
+        self._soft_stop: SoftStop | None = None
         self.mode = Mode.PASSIVE
         self._stop = threading.Event()
+        self._signal: int | None = None
         self._activate_requested = False
         self._reset_requested = False
         self.tick = 0
@@ -226,8 +271,12 @@ class Runner:
         self._ramp_start_q: FloatArray | None = None
         self._targets: JointTargets | None = None
         self._last_cmd: JointCommand | None = None
+        self._state: RobotState | None = None
+        self._clock_overruns = 0
         self.tick_stats = TimingStats()
         self.control_stats = TimingStats()
+        self.safety_stats = TimingStats()
+        """Supervisor time per tick (both phases, frame gate included) [s]."""
         self._mode_ticks = {m.value: 0 for m in Mode}
         self._pelvis_h: list[float] = []
         self._truth_h: list[float] = []
@@ -242,12 +291,12 @@ class Runner:
         self._activate_requested = True
 
     def request_reset(self) -> None:
-        """Operator reset: clears a latched fault; the robot re-engages through RAMP."""
+        """Operator reset: clears latched faults that have recovered; re-engages through RAMP."""
         self._reset_requested = True
 
     def emergency_stop(self, source: str = "operator") -> None:
-        """E-stop: damping from any state at the next tick."""
-        self.supervisor.trip(self.tick, f"estop:{source}", Level.DAMP, "emergency stop")
+        """E-stop from any thread: damping at the next tick, latched until an operator reset."""
+        self.estop.trigger(source)
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, duration: float, *, handle_signals: bool = True) -> RunSummary:
@@ -265,26 +314,38 @@ class Runner:
                 self.backend.open()
             state = self.backend.read()
             self._check_engage(state)
+            if self.controller is not self.hold and cfg.controller_thread:
+                self._executor = ControllerExecutor(
+                    self.controller,
+                    lockstep=self._lockstep,
+                    pd_period=cfg.pd_period,
+                    budget_s=cfg.safety.timing.controller_budget_s,
+                    wall_wait_s=cfg.controller_wait_s,
+                    lockstep_stall_s=cfg.lockstep_stall_s,
+                )
             self.backend.activate()
             self._enter(Mode.RAMP, state)
             self.clock.start()
             compute_prev = 0.0
             while self.tick < n_ticks and not self._stop.is_set():
                 t_start = time.perf_counter_ns()
-                state = self.backend.read()
-                cmd, control_tick = self._tick(state)
-                if cmd is not None:
-                    self.backend.write(cmd)
-                    self._last_cmd = cmd
+                raw = self.backend.read()
+                cmd, control_tick = self._tick(raw)
+                self.backend.write(cmd)
+                self._last_cmd = cmd
+                assert self._state is not None
                 record = TickRecord(
                     tick=self.tick,
                     t=self.tick * cfg.pd_period,
                     mode=self.mode.value,
-                    state=state,
+                    state=self._state,
                     command=cmd,
                     control_tick=control_tick,
                     compute_s=compute_prev,
                     safety_level=self.supervisor.latched.name.lower(),
+                    events=self.supervisor.drain_events(),
+                    derate=self.derate.scale,
+                    frame_ok=raw is self._state,
                 )
                 for sink in self._sinks:
                     sink.publish(record)
@@ -292,14 +353,24 @@ class Runner:
                 self.tick_stats.add(compute_prev)
                 for inline in self._inline:
                     inline.publish(record)
-                self._monitor(state)
+                self._monitor(self._state)
                 self._mode_ticks[self.mode.value] += 1
                 self.tick += 1
                 self.clock.wait_next()
+                overruns = self.clock.overruns
+                self.loop.loop_overruns_in_row = (
+                    self.loop.loop_overruns_in_row + 1 if overruns > self._clock_overruns else 0
+                )
+                self._clock_overruns = overruns
+            if self._signal is not None:
+                name = signal.Signals(self._signal).name
+                self.supervisor.trip(self.tick, "signal", Level.DAMP, f"signal {name}")
+                error = f"interrupted by {name}"
         except EngageRefused as exc:
             error = f"engage refused: {exc}"
         except KeyboardInterrupt:
             error = "interrupted"
+            self.supervisor.trip(self.tick, "signal", Level.DAMP, "KeyboardInterrupt")
         except Exception as exc:  # any exception cancels motion; reported, then re-raised below
             error = f"{type(exc).__name__}: {exc}"
             self.supervisor.trip(self.tick, "runner", Level.DAMP, f"exception: {error}")
@@ -312,26 +383,40 @@ class Runner:
         return self._summary(time.perf_counter() - wall0, error)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        # Only flags here: the handler runs between two bytecodes of the loop.
         del frame
-        self.supervisor.trip(self.tick, "signal", Level.DAMP, f"signal {signal.Signals(signum).name}")
+        self._signal = signum
         self._stop.set()
 
     def _finish(self) -> None:
-        """Send damping for a while, then release the backend; never raises."""
+        """Send damping (or keep motors off after a PASSIVE fault) for a while, then release
+        the backend and the sinks; never raises."""
         if getattr(self, "_finished", False):
             return
         self._finished = True
         try:
             if self.backend.lifecycle is Lifecycle.ACTIVE:
                 n = max(1, round(self.config.finally_damping_s / self.config.pd_period))
+                passive = self.mode is Mode.PASSIVE
+                q_last = self._state.q if self._state is not None else np.zeros(len(self.desc.joint_names))
                 for _ in range(n):
-                    state = self.backend.read()
-                    self.backend.write(self.pd.damping(state))
+                    if passive:
+                        cmd = _PASSIVE
+                    else:
+                        try:
+                            state = self.backend.read()
+                            q_last = state.q
+                        except Exception as exc:  # still damp: kp = 0 makes q irrelevant
+                            self.supervisor.trip(self.tick, "runner", Level.DAMP, f"read while damping at exit: {exc}")
+                        cmd = JointCommand.damping(q_last, self.config.damping_kd)
+                    self.backend.write(cmd)
                     self.clock.wait_next()
                 self.backend.deactivate()
         except Exception as exc:
             self.supervisor.trip(self.tick, "runner", Level.DAMP, f"while damping at exit: {exc}")
         finally:
+            if self._executor is not None:
+                self._executor.close()
             self.backend.close()
             for sink in self._sinks:
                 sink.close()
@@ -354,11 +439,14 @@ class Runner:
             )
 
     def _enter(self, mode: Mode, state: RobotState) -> None:
+        loop = self.loop
         self.mode = mode
         self._mode_since = self.tick
+        loop.controller_active = mode is Mode.ACTIVE
         if mode is Mode.RAMP:
             self._ramp_start_q = np.array(state.q)
-            self.pd.reset()
+            self._targets = None
+            self.pd.reset(state.q)
         elif mode is Mode.ACTIVE:
             ctx = ControllerContext(
                 working_side=self.working_side,  # type: ignore[arg-type]
@@ -366,32 +454,97 @@ class Runner:
                 q_default=self.hold.pose,
             )
             self.controller.reset(state, ctx)
+            loop.target_age_ticks = 0
+            loop.overruns_in_row = 0
+        elif mode is Mode.SOFT_STOP:
+            self._soft_stop = self._plan_soft_stop(state)
 
-    def _tick(self, state: RobotState) -> tuple[JointCommand | None, bool]:
-        cfg = self.config
-        level = self.supervisor.check(state, self._last_cmd, self.tick)
+    def _plan_soft_stop(self, state: RobotState) -> SoftStop:
+        rc = self.config.safety.reactions
+        dt = self.config.pd_period
+        hold = self.hold.targets(self.hold.pose, state, ff_weight=1.0)
+        start = self._last_cmd
+        if start is None or not start.enable.all():
+            start = JointCommand(
+                q=state.q, dq=np.zeros_like(state.q), kp=hold.kp, kd=hold.kd, tau_ff=np.zeros_like(state.q)
+            )
+        braced = bool(np.abs(start.q[self._supporting] - self.hold.pose[self._supporting]).max() > rc.braced_tolerance)
+        return SoftStop(
+            start,
+            Gains(q=hold.q, kp=hold.kp, kd=hold.kd, tau_ff=hold.tau_ff),
+            self._working,
+            braced=braced,
+            withdraw_ticks=max(1, round(rc.withdraw_duration_s / dt)),
+            blend_ticks=max(1, round(rc.soft_stop_duration_s / dt)),
+        )
+
+    # -- one tick --------------------------------------------------------------------------
+    def _tick(self, raw: RobotState) -> tuple[JointCommand, bool]:
+        sup = self.supervisor
+        t0 = time.perf_counter_ns()
+        state, _ = self.frames.accept(raw)
+        level = sup.check_state(state, self.tick)
+        t_sup = time.perf_counter_ns() - t0
+        self._state = state
         if self._reset_requested:
             self._reset_requested = False
-            if self.mode is Mode.DAMPING and state.is_finite():
-                self.supervisor.reset()
-                level = self.supervisor.check(state, self._last_cmd, self.tick)
-                if level < Level.DAMP:
-                    self._enter(Mode.RAMP, state)
-        if level >= Level.DAMP and self.mode is not Mode.DAMPING:
+            level = self._operator_reset(state)
+        self._react(level, state)
+        self.loop.targets_rejected = False
+        cmd, control_tick = self._command(state)
+        t1 = time.perf_counter_ns()
+        level2 = sup.check_command(state, cmd, self.tick)
+        t_sup += time.perf_counter_ns() - t1
+        if (level2 > level or cmd is None) and self._react(level2, state):
+            cmd, _ = self._command(state)  # the reaction takes effect in this same tick
+        if cmd is None:  # never write nothing silently
+            sup.trip(self.tick, "command", Level.DAMP, "no valid command")
             self._enter(Mode.DAMPING, state)
-        elif level == Level.SOFT_STOP and self.mode is Mode.ACTIVE:
-            self._enter(Mode.HOLD, state)
+            cmd = self.pd.damping(state)
+        self.safety_stats.add(t_sup * 1e-9)
+        return cmd, control_tick
+
+    def _react(self, level: Level, state: RobotState) -> bool:
+        """Enter the mode the latched level demands; True when the mode changed."""
+        mode = self.mode
+        if level >= Level.PASSIVE:
+            if mode is not Mode.PASSIVE:
+                self._enter(Mode.PASSIVE, state)
+                return True
+        elif level >= Level.DAMP:
+            if mode is not Mode.DAMPING and mode is not Mode.PASSIVE:
+                self._enter(Mode.DAMPING, state)
+                return True
+        elif level >= Level.SOFT_STOP and mode is Mode.ACTIVE:
+            self._enter(Mode.SOFT_STOP, state)
+            return True
+        return False
+
+    def _command(self, state: RobotState) -> tuple[JointCommand | None, bool]:
+        """This tick's command for the current mode (None: targets rejected)."""
+        cfg = self.config
+        scale = self.derate.update(self.supervisor.derate)
+        self._derate_min = min(self._derate_min, scale)
+        if self.mode is Mode.PASSIVE:
+            return _PASSIVE, False
         if self.mode is Mode.DAMPING:
             return self.pd.damping(state), False
-
         elapsed = (self.tick - self._mode_since) * cfg.pd_period
         if self.mode is Mode.RAMP and elapsed >= cfg.ramp_duration:
             self._enter(Mode.HOLD, state)
-        elif (
+        elif self.mode is Mode.SOFT_STOP:
+            assert self._soft_stop is not None
+            if self._soft_stop.done(self.tick - self._mode_since):
+                self._enter(Mode.HOLD, state)
+        if (
             self.mode is Mode.HOLD
-            and level < Level.SOFT_STOP
+            and self.supervisor.latched < Level.SOFT_STOP
             and self.controller is not self.hold
-            and (self._activate_requested or (cfg.auto_activate and elapsed >= cfg.hold_duration))
+            and (
+                self._activate_requested
+                or (cfg.auto_activate and (self.tick - self._mode_since) * cfg.pd_period >= cfg.hold_duration)
+            )
+            and not (self._executor is not None and self._executor.busy)
         ):
             self._activate_requested = False
             self._enter(Mode.ACTIVE, state)
@@ -405,26 +558,110 @@ class Runner:
             if control_tick or self._targets is None:
                 self._targets = self.hold.targets(q_d, state, ff_weight=alpha)
             else:
-                self._targets = JointTargets(q=q_d, kp=self._targets.kp, kd=self._targets.kd, tau_ff=self._targets.tau_ff)
-        elif control_tick or self._targets is None:
-            t0 = time.perf_counter_ns()
-            if self.mode is Mode.ACTIVE:
-                command = self.task(self.tick * cfg.pd_period) if self.task else None
+                self._targets = JointTargets(
+                    q=q_d, kp=self._targets.kp, kd=self._targets.kd, tau_ff=self._targets.tau_ff
+                )
+            targets = self._targets
+        elif self.mode is Mode.SOFT_STOP:
+            assert self._soft_stop is not None
+            g = self._soft_stop.at(self.tick - self._mode_since)
+            targets = JointTargets(q=g.q, kp=g.kp, kd=g.kd, tau_ff=g.tau_ff)
+            self._targets = targets
+        elif self.mode is Mode.ACTIVE:
+            active = self._active_targets(state, control_tick, scale)
+            if active is None:  # the controller failed: already tripped
+                self._enter(Mode.DAMPING, state)
+                return self.pd.damping(state), control_tick
+            targets = active
+        else:
+            if control_tick or self._targets is None:
+                t0 = time.perf_counter_ns()
+                self._targets = self.hold.step(state, None)
+                self.control_stats.add((time.perf_counter_ns() - t0) * 1e-9)
+            targets = self._targets
+        cmd = self.pd.command(targets)
+        if cmd is None:
+            self.loop.targets_rejected = True
+        return cmd, control_tick
+
+    def _task_command(self, scale: float) -> TaskCommand | None:
+        command = self.task(self.tick * self.config.pd_period) if self.task else None
+        if command is not None and scale < 1.0:
+            command = dataclasses.replace(command, force=command.force * scale)
+        return command
+
+    def _active_targets(self, state: RobotState, control_tick: bool, scale: float) -> JointTargets | None:
+        """The ACTIVE controller's latest targets (derated); None when the controller failed."""
+        loop = self.loop
+        ex = self._executor
+        budget = self.config.safety.timing.controller_budget_s
+        new: JointTargets | None = None
+        if ex is None:
+            if control_tick:
+                t0 = time.perf_counter()
                 try:
-                    self._targets = self.controller.step(state, command)
+                    new = self.controller.step(state, self._task_command(scale))
                 except Exception as exc:  # a failing controller is a fault, not a crash
                     self.supervisor.trip(self.tick, "controller", Level.DAMP, f"{type(exc).__name__}: {exc}")
-                    self._enter(Mode.DAMPING, state)
-                    return self.pd.damping(state), True
-            else:
-                self._targets = self.hold.step(state, None)
-            self.control_stats.add((time.perf_counter_ns() - t0) * 1e-9)
-        cmd = self.pd.command(self._targets)
-        if cmd is None:
-            self.supervisor.trip(self.tick, "command", Level.DAMP, "non-finite targets rejected")
-            self._enter(Mode.DAMPING, state)
-            return self.pd.damping(state), control_tick
-        return cmd, control_tick
+                    return None
+                d = time.perf_counter() - t0
+                self.control_stats.add(d)
+                loop.last_step_s = d
+                loop.overruns_in_row = loop.overruns_in_row + 1 if d > budget else 0
+        else:
+            if control_tick and not ex.busy:
+                ex.submit(state, self._task_command(scale), self.tick)
+            res = ex.poll(self.tick)
+            if res is not None:
+                self.control_stats.add(res.duration_s)
+                loop.last_step_s = res.duration_s
+                if res.error is not None:
+                    e = res.error
+                    self.supervisor.trip(self.tick, "controller", Level.DAMP, f"{type(e).__name__}: {e}")
+                    return None
+                if res.duration_s > budget:
+                    if not ex.overrun_counted:
+                        loop.overruns_in_row += 1
+                else:
+                    loop.overruns_in_row = 0
+                new = res.targets
+            elif ex.busy and not ex.overrun_counted and self.tick - ex.submitted_tick >= self._budget_ticks:
+                ex.overrun_counted = True
+                loop.overruns_in_row += 1
+        if new is not None:
+            self._targets = new
+            loop.target_age_ticks = 0
+        else:
+            loop.target_age_ticks += 1
+        targets = self._targets
+        assert targets is not None
+        if scale < 1.0:
+            # Derate the working arm: its stiffness and feedforward (kd keeps damping).
+            kp = np.array(targets.kp)
+            tau = np.array(targets.tau_ff)
+            kp[self._working] *= scale
+            tau[self._working] *= scale
+            targets = JointTargets(q=targets.q, kp=kp, kd=targets.kd, tau_ff=tau, dq=targets.dq)
+        return targets
+
+    def _operator_reset(self, state: RobotState) -> Level:
+        sup = self.supervisor
+        if not state.is_finite():
+            sup.trip(self.tick, "operator", max(sup.latched, Level.DAMP), "reset refused: state is not finite")
+            return sup.latched
+        faulted = self.mode in (Mode.DAMPING, Mode.PASSIVE)
+        sup.reset(self.tick)
+        level = sup.check_state(state, self.tick)
+        if faulted and level < Level.SOFT_STOP:
+            try:
+                self._check_engage(state)
+            except EngageRefused as exc:
+                sup.trip(self.tick, "operator", Level.DAMP, f"reset refused: {exc}")
+                return sup.latched
+            self._enter(Mode.RAMP, state)
+        elif self.mode is Mode.HOLD:
+            self._mode_since = self.tick  # the hold time before activation starts again
+        return level
 
     def _monitor(self, state: RobotState) -> None:
         """Cheap run statistics: pelvis height from kinematics at 10 Hz, sim truth if any."""
@@ -453,6 +690,10 @@ class Runner:
             }
             fell = bool(th.min() < 0.5)
         faults = [e.as_dict() for e in self.supervisor.events if e.level >= Level.SOFT_STOP]
+        safety = self.supervisor.summary()
+        safety["frames"] = self.frames.stats.as_dict()
+        safety["compute"] = self.safety_stats.summary_us()
+        safety["derate_applied_min"] = self._derate_min
         return RunSummary(
             backend=self.backend.capabilities.name,
             controller=self.controller.name,
@@ -466,9 +707,9 @@ class Runner:
             overruns=self.clock.overruns,
             wall_time_s=wall,
             pelvis_height_est={"min_m": float(h.min()), "max_m": float(h.max())},
-            fell=fell or self.mode is Mode.DAMPING and any("tilt" in f["reason"] for f in faults),
+            fell=fell or (self.mode is Mode.DAMPING and any("tilt" in f["reason"] for f in faults)),
             faults=faults,
-            safety=self.supervisor.summary(),
+            safety=safety,
             sinks={s.name: s.stats() for s in self._sinks},
             truth=truth,
             error=error,

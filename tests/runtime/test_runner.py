@@ -296,4 +296,4 @@ def test_runner_in_real_time_with_wall_clock():
 
 
 def test_mode_enum_values_are_the_summary_keys():
-    assert {m.value for m in Mode} == {"passive", "ramp", "hold", "active", "damping"}
+    assert {m.value for m in Mode} == {"passive", "ramp", "hold", "active", "soft_stop", "damping"}
