@@ -93,7 +93,7 @@ def quat_matrix_into(q_wxyz: FloatArray, out: FloatArray) -> FloatArray:
 
     Scalar arithmetic: several times faster than array code for one 3x3 on the hot path.
     """
-    w, x, y, z = (float(v) for v in q_wxyz)
+    w, x, y, z = np.asarray(q_wxyz, dtype=float).tolist()
     n = w * w + x * x + y * y + z * z
     s = 2.0 / n if n > 0.0 else 0.0
     out.flat[:] = (
