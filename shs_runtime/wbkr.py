@@ -203,6 +203,12 @@ class Wbkr:
         self._P = np.zeros((len(_R_ROLES) + 3, 3))
         """Pelvis-frame positions: pelvis, left sole, right sole, then the _R_ROLES."""
         self._out = np.zeros((len(_R_ROLES) + 1, 3))
+        # [s, r_j...] = D @ P: s = pelvis - (left sole + right sole) / 2, r_j = p_j - pelvis.
+        n = len(_R_ROLES)
+        self._D = np.zeros((n + 1, n + 3))
+        self._D[0, :3] = (1.0, -0.5, -0.5)
+        self._D[1:, 0] = -1.0
+        self._D[1:, 3:] = np.eye(n)
         self._rot = np.zeros((len(_R_ROLES) + 1, 3))
         self._M = np.eye(3)
         imu = next((s for b in kin.desc.bodies for s in b.sites if s.name == "imu_in_pelvis"), None)
@@ -317,8 +323,7 @@ class Wbkr:
             world_R_pelvis = self.pelvis_rotation(imu_quat_wxyz, self._R_pel)
         np.matmul(heading.world_R_H.T, world_R_pelvis, out=M)
         out = self._out
-        out[0] = P[0] - 0.5 * (P[1] + P[2])
-        np.subtract(P[3:], P[0], out=out[1:])
+        np.matmul(self._D, P, out=out)
         np.matmul(out, M.T, out=self._rot)
         out_k_t[:] = self._rot.ravel()
         if with_vel:

@@ -5,7 +5,8 @@ ONNX Runtime sessions with IO binding (a synthetic bundle is generated in a temp
 
 Two measurements:
 - ``hot``: `DualPolicyController.step` in a tight loop over a recorded sequence of real sim
-  states (caches warm: the best case, what the controller itself costs);
+  states (caches warm: the best case, what the controller itself costs); also its thread CPU
+  time, which excludes time the process was preempted on a shared machine;
 - ``runner``: the same controller inside the real runner against the MuJoCo sim in lockstep,
   where physics runs between ticks and evicts the actors' ~1.1 MB of weights from the caches
   (closer to a loaded deployment).
@@ -82,14 +83,18 @@ def bench_hot(bundle: Path, states: list[RobotState], ticks: int) -> dict[str, A
     c = DualPolicyController(load_bundle(bundle))
     c.reset(states[0], ControllerContext())
     total = np.empty(ticks)
+    cpu = np.empty(ticks)
     n = len(states)
     for i in range(ticks):
         s = states[i % n]
+        c0 = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         c.step(s, cmd)
         total[i] = (time.perf_counter_ns() - t0) * 1e-9
+        cpu[i] = (time.thread_time_ns() - c0) * 1e-9
     out = {k: _stats(v.values()) for k, v in c.timing.items()}
     out["step_incl_targets"] = _stats(total)
+    out["step_cpu_time"] = _stats(cpu)  # excludes time preempted by other processes
     return out
 
 
