@@ -21,7 +21,6 @@ from typing import Any
 from policies.bundle import PolicyBundle, load_bundle, manifest_to_dict
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, format_layout, layout_table
 from shs_runtime.errors import ConfigError, ShsError
-from shs_runtime.robot.description import default_description
 from shs_runtime.wbkr import K_STAR_PARTS, K_T_PARTS
 
 
@@ -30,7 +29,6 @@ from shs_runtime.wbkr import K_STAR_PARTS, K_T_PARTS
 # ---------------------------------------------------------------------------------------
 def describe(bundle: PolicyBundle) -> dict[str, Any]:
     """The bundle as plain data: what `inspect --json` prints."""
-    desc = default_description()
     m = bundle.manifest
     action_names = list(m.actors.arm.joint_names + m.actors.body.joint_names)
     joints = []
@@ -69,7 +67,6 @@ def describe(bundle: PolicyBundle) -> dict[str, Any]:
         "version": m.version,
         "name": m.name,
         "robot": m.robot,
-        "robot_matches": m.robot == desc.name,
         "working_side": m.working_side,
         "rates": {"policy_hz": m.rates.policy_hz, "pd_hz": m.rates.pd_hz},
         "action": {"clip": m.action.clip, "mapping": "q* = q0 + scale * a_t, a_t = [a_w, a_b]"},
