@@ -679,7 +679,7 @@ class BracingController:
         # ---- arm IK at the measured body
         if support_goal is not None:
             gap_sched, follow = support_goal
-            gap = max(gap_sched, max(gap_s, -cfg.normal_floor)) if follow else gap_sched
+            gap = max(gap_s, -cfg.normal_floor) if follow else gap_sched
             target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), gap)
             s.q_ik = self._solve_arm_ik(s, qp, s.q_ik, target, -self.cal.support_normal_H, cfg.ik_iterations)
         v_cmd = np.zeros(3)
@@ -688,7 +688,7 @@ class BracingController:
             if math.isnan(gap_sched):
                 target = p_goal
             else:
-                gap = max(gap_sched, max(gap_w, -cfg.normal_floor)) if follow else gap_sched
+                gap = max(gap_w, -cfg.normal_floor) if follow else gap_sched
                 target = self._tip_target_on("task", p_goal, gap)
             w.q_ik = self._solve_arm_ik(w, qp, w.q_ik, target, -self.cal.task_normal_H, cfg.ik_iterations)
             if self._p_cmd_prev is not None and ph is Phase.TRACK:

@@ -74,6 +74,8 @@ class TrialSpec:
     hold: float = 2.5
     settle: float = 1.0
     cycles: int = 4
+    task_friction: float | None = None
+    """Task-surface friction coefficient (None: the scene default, 0.6), before randomisation."""
 
     @property
     def key(self) -> str:
@@ -159,6 +161,8 @@ class EvalSink:
 def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
     rng = np.random.default_rng(10_000 + spec.seed)
     scene = SceneConfig()
+    if spec.task_friction is not None:
+        scene = dataclasses.replace(scene, task_surface=dataclasses.replace(scene.task_surface, friction=spec.task_friction))
     if not spec.randomise:
         return SimConfig(scene=scene, initial_base_xy=foot)
     ts, ss = scene.task_surface, scene.support_surface
@@ -258,11 +262,12 @@ def run_trial(spec: TrialSpec) -> TrialData:
         windows=task.windows(),
         cycle_starts=task.cycle_starts() if isinstance(task, FigureEight) else [],
         period=task.period if isinstance(task, FigureEight) else 0.0,
-        fell=bool(summary.fell or summary.final_mode == "damping"),
+        fell=bool(summary.fell),
+        metrics={"final_mode": summary.final_mode, "faults": [f["reason"] for f in summary.faults][:3]},
         wall_time_s=wall,
         sim_time_s=summary.duration_s,
     )
-    data.metrics = trial_metrics(data)
+    data.metrics = {**data.metrics, **trial_metrics(data)}
     return data
 
 

@@ -1,0 +1,331 @@
+"""Tables (CSV + JSON), plots (PNG: Fig. 5a, 5b, 6) and the markdown report of `shs-eval`.
+
+Every experiment run writes ``<exp>_<controller>.json`` (trial rows) and ``.csv`` into the
+output directory; `write_report` reads whatever is there, so the report always shows all
+controllers evaluated so far, beside the paper's numbers.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from shs_runtime.eval import metrics as M
+from shs_runtime.eval import stats as S
+from shs_runtime.eval.experiments import TrialData, save_npz
+
+#: Paper Table II (hardware, T1): force level -> (Generic e_f, SHS e_f, Generic e_tan, SHS e_tan) [N, cm].
+PAPER_TABLE2 = {10: (4.6, 3.3, 3.2, 3.3), 25: (7.9, 3.3, 3.3, 3.1), 40: (9.4, 4.8, 3.8, 2.7),
+                55: (13.1, 9.2, 5.1, 3.6), 70: (21.9, 19.0, 6.3, 5.7)}
+#: Paper Experiment 1 (hardware): usable force per position [N].
+PAPER_EXP1 = {"SHS": {"C": 60, "UL": 60, "UR": 60, "LL": 40, "LR": 40}, "Generic": "40-50 N",
+              "Modular": "usable only at 10 N (LR); never > 13.5 N for 1 s"}
+
+
+def _rows(results: list[TrialData]) -> list[dict[str, Any]]:
+    rows = []
+    for d in results:
+        s = d.spec
+        row: dict[str, Any] = {"experiment": s.experiment, "controller": s.controller, "region": s.region,
+                               "position": s.position, "force": s.force, "trial": s.trial, "seed": s.seed,
+                               "wall_time_s": round(d.wall_time_s, 2), "sim_time_s": round(d.sim_time_s, 2)}
+        for k, v in d.metrics.items():
+            row[k] = v
+        rows.append(row)
+    return rows
+
+
+def write_tables(results: list[TrialData], out: Path, name: str, save_traces: bool = True) -> None:
+    """``<name>.json`` and ``<name>.csv`` (one row per trial), and the traces as NPZ."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = _rows(results)
+    (out / f"{name}.json").write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    keys = sorted({k for r in rows for k in r})
+    with (out / f"{name}.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (json.dumps(v) if isinstance(v, list) else v) for k, v in r.items()})
+    if save_traces:
+        tr = out / "traces"
+        tr.mkdir(exist_ok=True)
+        for d in results:
+            save_npz(d, tr / (d.spec.key.replace("/", "_") + ".npz"))
+
+
+def load_rows(out: Path) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    for p in sorted(out.glob("exp*_*.json")) + sorted(out.glob("transfer_*.json")):
+        rows += json.loads(p.read_text())
+    return rows
+
+
+def exp1_summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """controller -> position -> usable levels, contiguous range, max 1-s sustained force."""
+    out: dict[str, dict[str, Any]] = {}
+    for r in rows:
+        if r["experiment"] != "exp1":
+            continue
+        out.setdefault(r["controller"], {}).setdefault(r["position"], []).append(r)
+    summary: dict[str, dict[str, Any]] = {}
+    for c, by_pos in out.items():
+        summary[c] = {}
+        for p, trials in by_pos.items():
+            levels = trials[0]["levels"]
+            sus = np.array([t["sustained"] for t in trials], dtype=bool)
+            usable = M.usable_levels(sus, min_trials=min(2, len(trials)))
+            summary[c][p] = {
+                "levels": levels,
+                "usable": [bool(u) for u in usable],
+                "contiguous_usable_n": M.contiguous_usable(levels, usable),
+                "max_sustained_1s_n": float(np.max([t["max_sustained_1s"] for t in trials])),
+                "trials": len(trials),
+                "falls": int(sum(bool(t["fell"]) for t in trials)),
+            }
+    return summary
+
+
+def exp2_summary(rows: list[dict[str, Any]], experiment: str = "exp2") -> dict[str, dict[str, dict[str, Any]]]:
+    """controller -> region -> force -> mean/SD of e_f, e_tan, wobble, speed, hold, success."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    groups: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
+    for r in rows:
+        if r["experiment"] == experiment:
+            groups.setdefault((r["controller"], r["region"], float(r["force"])), []).append(r)
+    for (c, reg, f), trials in sorted(groups.items()):
+        ent: dict[str, Any] = {"n": len(trials), "falls": int(sum(bool(t["fell"]) for t in trials))}
+        for k in ("e_f", "e_tan", "wobble", "shoulder_rms_speed", "hold_ratio", "contact_fraction", "mean_force"):
+            v = np.array([t[k] for t in trials], dtype=float)
+            ent[k] = {"mean": float(np.nanmean(v)) if np.any(np.isfinite(v)) else float("nan"),
+                      "sd": float(np.nanstd(v, ddof=1)) if np.sum(np.isfinite(v)) > 1 else float("nan"),
+                      "values": [float(x) for x in v]}
+        ent["success_rate"] = float(np.mean([bool(t["success"]) for t in trials]))
+        out.setdefault(c, {}).setdefault(reg, {})[f"{f:g}"] = ent
+    return out
+
+
+def generic_vs_shs(ex2: dict[str, dict[str, dict[str, Any]]], region: str = "T1") -> dict[str, dict[str, Any]]:
+    """Per force: Mann-Whitney p and Hedges' g (positive: Generic error greater) for e_f, e_tan,
+    wobble; paired Wilcoxon p and paired-bootstrap 95% CI of (Generic - SHS), paired by trial."""
+    if "bracing" not in ex2 or "generic" not in ex2:
+        return {}
+    a, b = ex2["generic"].get(region, {}), ex2["bracing"].get(region, {})
+    out: dict[str, dict[str, Any]] = {}
+    for f in sorted(set(a) & set(b), key=float):
+        out[f] = {}
+        for k in ("e_f", "e_tan", "wobble"):
+            g = np.array(a[f][k]["values"])
+            s = np.array(b[f][k]["values"])
+            ok = np.isfinite(g) & np.isfinite(s) if g.size == s.size else None
+            ci = S.bootstrap_ci(g[ok], s[ok], paired=True) if ok is not None and ok.sum() > 0 else S.Interval(
+                float("nan"), float("nan"), float("nan"))
+            out[f][k] = {
+                "hedges_g": S.hedges_g(g[np.isfinite(g)], s[np.isfinite(s)]),
+                "mann_whitney_p": S.mann_whitney(g[np.isfinite(g)], s[np.isfinite(s)]),
+                "wilcoxon_p": S.paired_wilcoxon(g[ok], s[ok]) if ok is not None else float("nan"),
+                "diff_ci95": [ci.estimate, ci.low, ci.high],
+            }
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# plots
+# ---------------------------------------------------------------------------------------
+def plot_exp1(summary: dict[str, dict[str, Any]], path: Path) -> None:
+    """Fig. 5a: contiguous usable ranges (bars) and max 1-s sustained forces (open markers)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pos = ["C", "UL", "UR", "LL", "LR"]
+    ctrls = list(summary)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    w = 0.8 / max(len(ctrls), 1)
+    for i, c in enumerate(ctrls):
+        x = np.arange(len(pos)) + (i - (len(ctrls) - 1) / 2) * w
+        u = [summary[c].get(p, {}).get("contiguous_usable_n") or 0 for p in pos]
+        m = [summary[c].get(p, {}).get("max_sustained_1s_n", np.nan) for p in pos]
+        ax.bar(x, u, width=w * 0.9, label=f"{c} usable")
+        ax.plot(x, m, "o", mfc="none", color="k")
+    ax.plot([], [], "o", mfc="none", color="k", label="max 1-s sustained")
+    ax.set_xticks(np.arange(len(pos)), pos)
+    ax.set_ylabel("normal force [N]")
+    ax.set_title("Experiment 1: force capability in T1 (sim)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_exp2(ex2: dict[str, dict[str, dict[str, Any]]], path: Path, region: str = "T1") -> None:
+    """Fig. 5b: e_f and e_tan (mean +- SD) vs target force, with the paper's SHS/Generic."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.3))
+    for c, regs in ex2.items():
+        d = regs.get(region, {})
+        fs = sorted(d, key=float)
+        x = [float(f) for f in fs]
+        for ax, k, sc in ((axes[0], "e_f", 1.0), (axes[1], "e_tan", 100.0)):
+            ax.errorbar(x, [sc * d[f][k]["mean"] for f in fs], yerr=[sc * (d[f][k]["sd"] or 0) for f in fs],
+                        marker="o", capsize=3, label=f"{c} (sim)")
+    fp = sorted(PAPER_TABLE2)
+    axes[0].plot(fp, [PAPER_TABLE2[f][1] for f in fp], "k--", label="paper SHS (hw)")
+    axes[0].plot(fp, [PAPER_TABLE2[f][0] for f in fp], "k:", label="paper Generic (hw)")
+    axes[1].plot(fp, [PAPER_TABLE2[f][3] for f in fp], "k--")
+    axes[1].plot(fp, [PAPER_TABLE2[f][2] for f in fp], "k:")
+    axes[0].set_ylabel("normal-force RMS error [N]")
+    axes[1].set_ylabel("tangential RMS error [cm]")
+    for ax in axes:
+        ax.set_xlabel("target force [N]")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Experiment 2: tracking errors in {region}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_traces(results: list[TrialData], path: Path, force: float = 55.0) -> None:
+    """Fig. 6: figure-eight traces at `force` (one panel per controller), coloured by force."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sel = {}
+    for d in results:
+        if d.spec.experiment == "exp2" and abs(d.spec.force - force) < 1e-6 and d.spec.controller not in sel:
+            sel[d.spec.controller] = d
+    if not sel:
+        return
+    fig, axes = plt.subplots(1, len(sel), figsize=(4 * len(sel), 3.6), squeeze=False)
+    for ax, (c, d) in zip(axes[0], sel.items(), strict=True):
+        m = d.in_window(d.windows[0])
+        n = d.normal_H
+        u = np.cross([0.0, 0.0, 1.0], n)
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        ax.plot(d.p_target[m] @ u * 100, d.p_target[m] @ v * 100, "k-", lw=1)
+        sc = ax.scatter(d.p_hand[m] @ u * 100, d.p_hand[m] @ v * 100, c=d.force[m], s=3, cmap="viridis",
+                        vmin=0, vmax=max(2 * force, 1))
+        ax.set_title(f"{c} at {force:g} N")
+        ax.set_aspect("equal")
+        ax.set_xlabel("u [cm]")
+        ax.set_ylabel("v [cm]")
+        fig.colorbar(sc, ax=ax, label="measured force [N]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------
+# markdown
+# ---------------------------------------------------------------------------------------
+def _fmt(v: float, scale: float = 1.0, nd: int = 1) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{scale * v:.{nd}f}"
+
+
+def write_report(out: Path, wall: dict[str, float] | None = None) -> Path:
+    """Render ``report.md`` (and the summary JSON/plots) from every result table in `out`."""
+    rows = load_rows(out)
+    e1 = exp1_summary(rows)
+    e2 = exp2_summary(rows, "exp2")
+    tr = exp2_summary(rows, "transfer")
+    cmp = generic_vs_shs(e2)
+    (out / "summary.json").write_text(json.dumps({"exp1": e1, "exp2": e2, "transfer": tr, "generic_vs_shs": cmp},
+                                                 indent=1, default=float) + "\n")
+    if e1:
+        plot_exp1(e1, out / "fig5a_exp1_capability.png")
+    if e2:
+        plot_exp2(e2, out / "fig5b_exp2_errors.png")
+    L = ["# SHS in simulation: experiment report", "",
+         "Measured in the MuJoCo sim (lockstep). Measured normal force: sim-truth contact force of the task",
+         "surface on the working hand (the evaluation F/T role); positions by FK from encoders + IMU in {H}.",
+         "Paper numbers are the hardware results (Sec. V).", ""]
+    if e1:
+        L += ["## Experiment 1: force capability at fixed positions (T1)", "",
+              "Contiguous usable force (sustained in >= 2 of 3 trials; mean in [level, next level), "
+              "std <= max(2 N, 0.15 mean)); in brackets the maximum one-second sustained force.", "",
+              "| controller | C | UL | UR | LL | LR | falls |", "|---|---|---|---|---|---|---|"]
+        for c, by in e1.items():
+            cells = []
+            for p in ("C", "UL", "UR", "LL", "LR"):
+                if p in by:
+                    u = by[p]["contiguous_usable_n"]
+                    cells.append(f"{'none' if u is None else f'{u:g} N'} ({by[p]['max_sustained_1s_n']:.1f})")
+                else:
+                    cells.append("-")
+            falls = sum(by[p]["falls"] for p in by)
+            L.append(f"| {c} (sim) | " + " | ".join(cells) + f" | {falls} |")
+        ps = PAPER_EXP1["SHS"]
+        assert isinstance(ps, dict)
+        L.append("| paper SHS (hw) | " + " | ".join(f"{ps[p]} N" for p in ("C", "UL", "UR", "LL", "LR")) + " | |")
+        L += [f"| paper Generic (hw) | {PAPER_EXP1['Generic']} | | | | | |",
+              f"| paper Modular (hw) | {PAPER_EXP1['Modular']} | | | | | |", ""]
+    if e2:
+        L += ["## Experiment 2: figure-eight tracking in T1 (Table II)", "",
+              "e_f [N] and e_tan [cm], mean (SD) over trials; paper hardware values beside.", "",
+              "| force | " + " | ".join(f"{c} e_f" for c in e2) + " | paper Generic e_f | paper SHS e_f | "
+              + " | ".join(f"{c} e_tan" for c in e2) + " | paper Generic e_tan | paper SHS e_tan | "
+              + " | ".join(f"{c} hold/succ/falls" for c in e2) + " |",
+              "|" + "---|" * (1 + 3 * len(e2) + 4)]
+        forces = sorted({f for c in e2 for f in e2[c].get("T1", {})}, key=float)
+        for f in forces:
+            p = PAPER_TABLE2.get(int(float(f)), (np.nan,) * 4)
+            ef = [e2[c].get("T1", {}).get(f) for c in e2]
+            L.append(
+                f"| {f} | "
+                + " | ".join("-" if e is None else f"{_fmt(e['e_f']['mean'])} ({_fmt(e['e_f']['sd'])})" for e in ef)
+                + f" | {p[0]} | {p[1]} | "
+                + " | ".join("-" if e is None else f"{_fmt(e['e_tan']['mean'], 100)} ({_fmt(e['e_tan']['sd'], 100)})"
+                             for e in ef)
+                + f" | {p[2]} | {p[3]} | "
+                + " | ".join("-" if e is None else f"{_fmt(e['hold_ratio']['mean'], 1, 2)}/{e['success_rate']:.2f}/{e['falls']}"
+                             for e in ef) + " |")
+        L.append("")
+        if cmp:
+            L += ["### Generic vs SHS (T1)", "",
+                  "Hedges' g > 0: Generic error greater; Mann-Whitney two-sided unadjusted; paired Wilcoxon and",
+                  "paired-bootstrap 95% CI of (Generic - SHS), paired by trial seed.", "",
+                  "| force | metric | g | MW p | Wilcoxon p | diff [95% CI] |", "|---|---|---|---|---|---|"]
+            for f, by in cmp.items():
+                for k, s in by.items():
+                    sc = 100.0 if k in ("e_tan", "wobble") else 1.0
+                    d = s["diff_ci95"]
+                    L.append(f"| {f} | {k} | {_fmt(s['hedges_g'], 1, 2)} | {_fmt(s['mann_whitney_p'], 1, 3)} | "
+                             f"{_fmt(s['wilcoxon_p'], 1, 3)} | {_fmt(d[0], sc, 2)} [{_fmt(d[1], sc, 2)}, {_fmt(d[2], sc, 2)}] |")
+            L.append("")
+        L += ["Shoulder wobble [cm] and RMS speed [m/s] (mean over trials):", "",
+              "| force | " + " | ".join(f"{c} wobble | {c} speed" for c in e2) + " |",
+              "|" + "---|" * (1 + 2 * len(e2))]
+        for f in forces:
+            cells = []
+            for c in e2:
+                e = e2[c].get("T1", {}).get(f)
+                cells += ["-", "-"] if e is None else [_fmt(e["wobble"]["mean"], 100, 2),
+                                                       _fmt(e["shoulder_rms_speed"]["mean"], 1, 3)]
+            L.append(f"| {f} | " + " | ".join(cells) + " |")
+        L.append("")
+    if tr:
+        L += ["## Transfer (T2: +5 cm lateral, T3: +5 cm vertical)", "",
+              "| controller | region | force | e_f [N] | e_tan [cm] | hold | falls |", "|---|---|---|---|---|---|---|"]
+        for c, regs in tr.items():
+            for reg, by in regs.items():
+                for f, e in sorted(by.items(), key=lambda kv: float(kv[0])):
+                    L.append(f"| {c} | {reg} | {f} | {_fmt(e['e_f']['mean'])} | {_fmt(e['e_tan']['mean'], 100)} | "
+                             f"{_fmt(e['hold_ratio']['mean'], 1, 2)} | {e['falls']} |")
+        L += ["", "Paper (hw): over 10-55 N, e_f 5.2-6.2 N and e_tan 2.8-3.4 cm across T1-T3.", ""]
+    if wall:
+        L += ["## Wall time", ""] + [f"- {k}: {v:.0f} s" for k, v in wall.items()] + [""]
+    L += ["Plots: `fig5a_exp1_capability.png`, `fig5b_exp2_errors.png`, `fig6_traces_55N.png`.", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(L))
+    return path
