@@ -25,7 +25,7 @@ from shs_runtime.errors import ConfigError, NotAvailableError, ShsError
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary, TaskFn
 
 BACKENDS = ("sim", "g1", "replay")
-CONTROLLERS = ("hold", "policy")
+CONTROLLERS = ("bracing", "hold", "policy")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -33,7 +33,8 @@ class RunConfig:
     """Everything `shs-run` needs; the YAML file given with --config has these keys."""
 
     backend: Literal["sim", "g1", "replay"] = "sim"
-    controller: Literal["hold", "policy"] = "hold"
+    controller: Literal["bracing", "hold", "policy"] = "bracing"
+    """bracing (default): the main job, a braced figure-eight at 25 N on T1 (`shs_runtime.eval`)."""
     bundle: str | None = None
     """Policy bundle directory (required with controller policy)."""
     duration: float = 10.0
@@ -54,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the SHS runtime: ramp to the standing pose, hold, run the controller.",
     )
     p.add_argument("--backend", choices=BACKENDS, help="robot backend (default: sim)")
-    p.add_argument("--controller", choices=CONTROLLERS, help="controller in ACTIVE (default: hold)")
+    p.add_argument("--controller", choices=CONTROLLERS, help="controller in ACTIVE (default: bracing, the braced figure-eight at 25 N on T1)")
     p.add_argument("--bundle", type=Path, help="policy bundle directory (with --controller policy)")
     p.add_argument("--duration", type=float, help="run time [s] (default: 10)")
     p.add_argument("--config", type=Path, help="YAML file with RunConfig keys (backend, sim, runner...)")
@@ -158,10 +159,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         cfg = resolve_config(args)
+        job = None
+        if cfg.controller == "bracing":
+            from shs_runtime.eval.experiments import MainJob
+
+            job = MainJob()
+            cfg = replace(cfg, sim=job.sim_config(cfg.sim), duration=cfg.duration if args.duration else job.duration)
         backend = make_backend(cfg)
-        controller, task = make_controller(cfg)
+        controller, task = (job.controller, job.task) if job is not None else make_controller(cfg)
         runner = Runner(backend, controller=controller, task=task, config=cfg.runner,
-                        working_side=cfg.sim.scene.working_side)
+                        working_side=cfg.sim.scene.working_side,
+                        inline_sinks=[job.sink(backend)] if job is not None else ())
         viewer = None
         if cfg.viewer:
             backend.open()
@@ -178,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
         args.summary_json.write_text(json.dumps(summary.as_dict(), indent=2, default=str) + "\n")
     if not args.quiet:
         print(format_summary(summary))
+        if job is not None:
+            print(job.format(job.result(fell=summary.fell)))
     failed = summary.fell or bool(summary.faults) or summary.error is not None
     return 1 if failed else 0
 
