@@ -88,7 +88,7 @@ def add_tip_frames(kin: RobotKinematics) -> dict[str, HandTip]:
     tips: dict[str, HandTip] = {}
     for side in ("left", "right"):
         name = TIP_FRAME.format(side=side)
-        tip = hand_tip(kin.desc, side)  # type: ignore[arg-type]
+        tip = hand_tip(kin.desc, side)
         tips[side] = tip
         if kin.model.existFrame(name):
             continue
@@ -181,10 +181,21 @@ class BracingReference:
 
     def validate(self, source: str) -> None:
         """Raise `ConfigError` naming the key on a malformed reference."""
-        require(np.shape(self.q_support) == (NUM_JOINTS,), "must have 29 joint values", source=source,
-                key="q_support", expected="29 values, motor order", found=np.shape(self.q_support))
-        require(np.shape(self.support_point_H) == (3,), "must be a 3-vector", source=source, key="support_point_H",
-                found=np.shape(self.support_point_H))
+        require(
+            np.shape(self.q_support) == (NUM_JOINTS,),
+            "must have 29 joint values",
+            source=source,
+            key="q_support",
+            expected="29 values, motor order",
+            found=np.shape(self.q_support),
+        )
+        require(
+            np.shape(self.support_point_H) == (3,),
+            "must be a 3-vector",
+            source=source,
+            key="support_point_H",
+            found=np.shape(self.support_point_H),
+        )
         require(bool(np.all(np.isfinite(self.q_support))), "must be finite", source=source, key="q_support")
 
 
@@ -269,14 +280,33 @@ class BracingConfig:
 
     def validate(self, source: str) -> None:
         """Raise `ConfigError` naming the key on a bad value."""
-        for key in ("legs_kp_scale", "ankles_kp_scale", "waist_kp_scale", "support_arm_kp_scale",
-                    "working_arm_kp_scale", "kd_scale", "t_approach", "t_touch", "t_brace", "t_reach",
-                    "t_press", "t_release", "t_return", "force_rate"):
+        for key in (
+            "legs_kp_scale",
+            "ankles_kp_scale",
+            "waist_kp_scale",
+            "support_arm_kp_scale",
+            "working_arm_kp_scale",
+            "kd_scale",
+            "t_approach",
+            "t_touch",
+            "t_brace",
+            "t_reach",
+            "t_press",
+            "t_release",
+            "t_return",
+            "force_rate",
+        ):
             v = getattr(self, key)
             require(v > 0, "must be > 0", source=source, key=key, found=v)
         require(self.ik_iterations >= 1, "must be >= 1", source=source, key="ik_iterations", found=self.ik_iterations)
-        require(0 <= self.support_mu <= 2, "out of range", source=source, key="support_mu", expected="0..2",
-                found=self.support_mu)
+        require(
+            0 <= self.support_mu <= 2,
+            "out of range",
+            source=source,
+            key="support_mu",
+            expected="0..2",
+            found=self.support_mu,
+        )
 
     def gains(self, desc: RobotDescription, working_side: Side) -> tuple[FloatArray, FloatArray]:
         """(kp, kd) per joint, motor order."""
@@ -319,20 +349,27 @@ def make_arm(kin: RobotKinematics, side: Side, radius: float) -> _Arm:
     """Index maps of one arm for `solve_arm_ik` (`kin` must have the tip frames)."""
     idx = kin.desc.joint_indices(kin.desc.arm_joints(side))
     tip = hand_tip(kin.desc, side)
-    return _Arm(side=side, idx=idx, vidx=kin.idx_v[idx], qidx=kin.idx_q[idx],
-                tip_id=kin.frame_id(TIP_FRAME.format(side=side)), radius=radius, push_axis=tip.push_axis)
+    return _Arm(
+        side=side,
+        idx=idx,
+        vidx=kin.idx_v[idx],
+        qidx=kin.idx_q[idx],
+        tip_id=kin.frame_id(TIP_FRAME.format(side=side)),
+        radius=radius,
+        push_axis=tip.push_axis,
+    )
 
 
 def solve_arm_ik(
     kin: RobotKinematics,
     data: pin.Data,
     arm: _Arm,
+    *,
     q_pin: FloatArray,
     q_arm0: FloatArray,
     target: FloatArray,
     axis: FloatArray,
     q_posture: FloatArray,
-    *,
     iters: int = 2,
     damping: float = 1e-4,
     orientation_weight: float = 0.15,
@@ -457,16 +494,25 @@ class BracingController:
         q_ready[w.idx] = self._solve_arm_ik(w, qp, self.q_final[w.idx], target, -self.cal.task_normal_H, iters=30)
         self.q_ready = q_ready
         self.q_bow = self._solve_bow(q_ready)
-        qb = place_flat(self.kin, self.q_bow)
+        place_flat(self.kin, self.q_bow)
         self.bow_support_tip = self.kin.data.oMf[s.tip_id].translation.copy()
 
-    def _solve_arm_ik(
+    def _solve_arm_ik(  # noqa: PLR0917 - a private wrapper of solve_arm_ik
         self, arm: _Arm, q_pin: FloatArray, q_arm0: FloatArray, target: FloatArray, axis: FloatArray, iters: int
     ) -> FloatArray:
         cfg = self.cfg
         return solve_arm_ik(
-            self.kin, self.ik_data, arm, q_pin, q_arm0, target, axis, self.q_final[arm.idx], iters=iters,
-            damping=cfg.ik_damping, orientation_weight=cfg.ik_orientation_weight,
+            self.kin,
+            self.ik_data,
+            arm,
+            q_pin=q_pin,
+            q_arm0=q_arm0,
+            target=target,
+            axis=axis,
+            q_posture=self.q_final[arm.idx],
+            iters=iters,
+            damping=cfg.ik_damping,
+            orientation_weight=cfg.ik_orientation_weight,
             posture_weight=cfg.ik_posture_weight,
         )
 
@@ -478,7 +524,11 @@ class BracingController:
         target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), cfg.approach_gap)
         axis = -self.cal.support_normal_H
         j = self.desc.joint_index
-        legs = [(f"{side}_{n}") for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint") for side in ("left", "right")]
+        legs = [
+            (f"{side}_{n}")
+            for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint")
+            for side in ("left", "right")
+        ]
         leg_pairs = [(j(f"left_{n}"), j(f"right_{n}")) for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint")]
         waist = j("waist_pitch_joint")
         del legs
@@ -500,12 +550,14 @@ class BracingController:
             qp = place_flat(self.kin, q)
             oMf = self.kin.data.oMf[s.tip_id]
             c = self.kin.com(qp)
-            return np.concatenate([
-                10.0 * (oMf.translation - target),
-                1.0 * (oMf.rotation @ s.push_axis - axis),
-                [10.0 * (c[0] - cfg.lean_bow)],
-                0.02 * (x - x0),
-            ])
+            return np.concatenate(
+                [
+                    10.0 * (oMf.translation - target),
+                    1.0 * (oMf.rotation @ s.push_axis - axis),
+                    [10.0 * (c[0] - cfg.lean_bow)],
+                    0.02 * (x - x0),
+                ]
+            )
 
         sol = least_squares(residual, np.clip(x0, lo + 1e-6, hi - 1e-6), bounds=(lo, hi), max_nfev=200)
         return unpack(sol.x)
@@ -527,15 +579,23 @@ class BracingController:
         for arm in self.arms.values():
             arm.q_ik = self.q_start[arm.idx].copy()
         self.diag = BracingDiagnostics(
-            phase=self.phase.value, force_cmd=0.0, support_force=np.zeros(3), zmp=np.zeros(2), work_gap=np.inf,
+            phase=self.phase.value,
+            force_cmd=0.0,
+            support_force=np.zeros(3),
+            zmp=np.zeros(2),
+            work_gap=np.inf,
             support_gap=np.inf,
         )
 
     def reset(self, state: RobotState, context: ControllerContext) -> None:
         if context.working_side != self.working_side:
-            raise ConfigError("working side differs from the one the controller was built for",
-                              source="ControllerContext", key="working_side", expected=self.working_side,
-                              found=context.working_side)
+            raise ConfigError(
+                "working side differs from the one the controller was built for",
+                source="ControllerContext",
+                key="working_side",
+                expected=self.working_side,
+                found=context.working_side,
+            )
         self.dt = context.control_dt
         self._reset_runtime(np.array(state.q))
         self.yaw0 = yaw_of(state.imu_quat)
@@ -691,7 +751,7 @@ class BracingController:
                 gap = max(gap_w, -cfg.normal_floor) if follow else gap_sched
                 target = self._tip_target_on("task", p_goal, gap)
             w.q_ik = self._solve_arm_ik(w, qp, w.q_ik, target, -self.cal.task_normal_H, cfg.ik_iterations)
-            if self._p_cmd_prev is not None and ph is Phase.TRACK:
+            if self._p_cmd_prev is not None and self._p_goal is not None and ph is Phase.TRACK:
                 v_cmd = (self._p_goal - self._p_cmd_prev) / self.dt
             self._p_cmd_prev = None if self._p_goal is None else self._p_goal.copy()
         q_ref[w.idx] = w.q_ik
@@ -720,8 +780,12 @@ class BracingController:
         )
         q_star = q_ref + st.tau / self.kp
         self.diag = BracingDiagnostics(
-            phase=self.phase.value, force_cmd=self.force, support_force=st.support_force, zmp=st.zmp,
-            work_gap=gap_w, support_gap=gap_s,
+            phase=self.phase.value,
+            force_cmd=self.force,
+            support_force=st.support_force,
+            zmp=st.zmp,
+            work_gap=gap_w,
+            support_gap=gap_s,
         )
         return JointTargets(q=q_star, kp=self.kp, kd=self.kd, tau_ff=np.zeros(NUM_JOINTS))
 

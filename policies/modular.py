@@ -67,12 +67,25 @@ class ModularConfig:
     ik_iterations: int = 2
 
     def validate(self, source: str) -> None:
-        for key in ("legs_kp_scale", "ankles_kp_scale", "waist_kp_scale", "arm_kp_scale", "kd_scale",
-                    "force_filter_hz", "t_ready", "t_reach"):
+        for key in (
+            "legs_kp_scale",
+            "ankles_kp_scale",
+            "waist_kp_scale",
+            "arm_kp_scale",
+            "kd_scale",
+            "force_filter_hz",
+            "t_ready",
+            "t_reach",
+        ):
             v = getattr(self, key)
             require(v > 0, "must be > 0", source=source, key=key, found=v)
-        require(self.depth_limits[0] < self.depth_limits[1], "need low < high", source=source, key="depth_limits",
-                found=self.depth_limits)
+        require(
+            self.depth_limits[0] < self.depth_limits[1],
+            "need low < high",
+            source=source,
+            key="depth_limits",
+            found=self.depth_limits,
+        )
 
 
 class ModularController:
@@ -101,11 +114,20 @@ class ModularController:
         self.tip_frame = TIP_FRAME.format(side=working_side)
         self.pose = self.desc.keyframe_q("knees_bent_stand")
         c = self.cfg
-        scale = np.array([
-            c.ankles_kp_scale if "ankle" in n else c.legs_kp_scale if ("hip" in n or "knee" in n)
-            else c.waist_kp_scale if n.startswith("waist") else c.arm_kp_scale if n.startswith(working_side) else 1.0
-            for n in self.desc.joint_names
-        ])
+        scale = np.array(
+            [
+                c.ankles_kp_scale
+                if "ankle" in n
+                else c.legs_kp_scale
+                if ("hip" in n or "knee" in n)
+                else c.waist_kp_scale
+                if n.startswith("waist")
+                else c.arm_kp_scale
+                if n.startswith(working_side)
+                else 1.0
+                for n in self.desc.joint_names
+            ]
+        )
         self.kp = self.desc.reference_kp * scale
         self.kd = self.desc.reference_kd * np.sqrt(scale) * c.kd_scale
         self.dt = 0.02
@@ -125,9 +147,13 @@ class ModularController:
 
     def reset(self, state: RobotState, context: ControllerContext) -> None:
         if context.working_side != self.side:
-            raise ConfigError("working side differs from the one the controller was built for",
-                              source="ControllerContext", key="working_side", expected=self.side,
-                              found=context.working_side)
+            raise ConfigError(
+                "working side differs from the one the controller was built for",
+                source="ControllerContext",
+                key="working_side",
+                expected=self.side,
+                found=context.working_side,
+            )
         self.dt = context.control_dt
         self._reset(np.array(state.q))
         self.yaw0 = yaw_of(state.imu_quat)
@@ -192,8 +218,17 @@ class ModularController:
                 self.depth = float(np.clip(self.integral + c.kp_force * e, lo, hi))
                 target = self._target_on_plane(p_cmd, -self.depth)
         if target is not None:
-            self.q_arm = solve_arm_ik(self.kin, self.ik_data, self.arm, qp, self.q_arm, target, axis,
-                                      self.pose[self.arm.idx], iters=c.ik_iterations)
+            self.q_arm = solve_arm_ik(
+                self.kin,
+                self.ik_data,
+                self.arm,
+                q_pin=qp,
+                q_arm0=self.q_arm,
+                target=target,
+                axis=axis,
+                q_posture=self.pose[self.arm.idx],
+                iters=c.ik_iterations,
+            )
             q_ref[self.arm.idx] = self.q_arm
         # Standing statics with the measured hand force (the surface pushes along its normal).
         ext = {self.tip_frame: max(self.f_filt, 0.0) * self.cal.task_normal_H}

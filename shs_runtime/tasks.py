@@ -66,8 +66,11 @@ class RegionGeometry:
     def shifted(self, du: float, dv: float) -> RegionGeometry:
         """The region translated in its plane (T2: lateral, T3: vertical) [m]."""
         return RegionGeometry(
-            centre_H=self.centre_H + du * self.u_H + dv * self.v_H, u_H=self.u_H, v_H=self.v_H,
-            normal_H=self.normal_H, half_size=self.half_size,
+            centre_H=self.centre_H + du * self.u_H + dv * self.v_H,
+            u_H=self.u_H,
+            v_H=self.v_H,
+            normal_H=self.normal_H,
+            half_size=self.half_size,
         )
 
 
@@ -102,8 +105,13 @@ class StaticForceSteps:
     """Runner time of the first command [s]."""
 
     def validate(self, source: str) -> None:
-        require(self.hold > self.settle >= 0, "need hold > settle >= 0", source=source, key="hold",
-                found=(self.hold, self.settle))
+        require(
+            self.hold > self.settle >= 0,
+            "need hold > settle >= 0",
+            source=source,
+            key="hold",
+            found=(self.hold, self.settle),
+        )
         require(len(self.levels) >= 1, "need at least one level", source=source, key="levels")
 
     @property
@@ -147,8 +155,14 @@ class FigureEight:
     """Cycles excluded from the steady-state window."""
 
     def validate(self, source: str) -> None:
-        require(self.cycles - self.skip_cycles >= 3, "need >= 3 evaluated complete cycles", source=source,
-                key="cycles", expected=f">= {self.skip_cycles + 3}", found=self.cycles)
+        require(
+            self.cycles - self.skip_cycles >= 3,
+            "need >= 3 evaluated complete cycles",
+            source=source,
+            key="cycles",
+            expected=f">= {self.skip_cycles + 3}",
+            found=self.cycles,
+        )
         require(0 < self.coverage <= 1, "must be in (0, 1]", source=source, key="coverage", found=self.coverage)
 
     @property
@@ -174,8 +188,9 @@ class FigureEight:
     def __call__(self, t: float) -> TaskCommand | None:
         if t < self.t_start or t >= self.t_end:
             return None
-        return TaskCommand(t=t - self.t_start, p_hand_H=self.point(t - self.t_motion), force=self.force,
-                           normal_H=self.region.normal_H)
+        return TaskCommand(
+            t=t - self.t_start, p_hand_H=self.point(t - self.t_motion), force=self.force, normal_H=self.region.normal_H
+        )
 
     def windows(self) -> list[Window]:
         """The steady-state window: every complete cycle after the skipped ones (one window)."""

@@ -75,8 +75,15 @@ def run(cfg: EvalConfig, progress: bool = True) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    cfg = EvalConfig(experiment=args.experiment, controller=args.controller, out=args.out, bundle=args.bundle,
-                     trials=args.trials, jobs=args.jobs, quick=args.quick)
+    cfg = EvalConfig(
+        experiment=args.experiment,
+        controller=args.controller,
+        out=args.out,
+        bundle=args.bundle,
+        trials=args.trials,
+        jobs=args.jobs,
+        quick=args.quick,
+    )
     try:
         path = run(cfg, progress=not args.no_progress)
     except ShsError as exc:

@@ -37,7 +37,7 @@ from policies.bracing import (
 from policies.controller import Controller, TaskCommand
 from policies.modular import ModularController
 from shs_runtime.errors import UnknownNameError
-from shs_runtime.eval import metrics as M
+from shs_runtime.eval import metrics as mt
 from shs_runtime.eval.support import bundled_region, support_reference, surface_calibration
 from shs_runtime.robot.description import default_description
 from shs_runtime.robot.pinocchio_model import RobotKinematics
@@ -123,7 +123,7 @@ class EvalSink:
         self.side = working_side
         self.kin = RobotKinematics.build(default_description())
         tips = add_tip_frames(self.kin)
-        self.radius = tips[working_side].radius  # type: ignore[index]
+        self.radius = tips[working_side].radius
         self.tip = self.kin.frame_id(TIP_FRAME.format(side=working_side))
         self.sh = self.kin.frame_id(f"{working_side}_shoulder_pitch_link")
         self.yaw0: float | None = None
@@ -149,10 +149,18 @@ class EvalSink:
         p_t = np.full(3, np.nan) if cmd is None or cmd.p_hand_H is None else np.asarray(cmd.p_hand_H)
         n_H = self.n_world  # zero nominal heading: {H} axes = world axes
         p_hand = self.kin.data.oMf[self.tip].translation - self.radius * n_H
-        self.rows.append((
-            r.t, f, 0.0 if cmd is None else float(cmd.force), on_task, p_hand.copy(), p_t,
-            self.kin.data.oMf[self.sh].translation.copy(), cmd is not None,
-        ))
+        self.rows.append(
+            (
+                r.t,
+                f,
+                0.0 if cmd is None else float(cmd.force),
+                on_task,
+                p_hand.copy(),
+                p_t,
+                self.kin.data.oMf[self.sh].translation.copy(),
+                cmd is not None,
+            )
+        )
 
     def close(self) -> None:
         pass
@@ -162,7 +170,9 @@ def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
     rng = np.random.default_rng(10_000 + spec.seed)
     scene = SceneConfig()
     if spec.task_friction is not None:
-        scene = dataclasses.replace(scene, task_surface=dataclasses.replace(scene.task_surface, friction=spec.task_friction))
+        scene = dataclasses.replace(
+            scene, task_surface=dataclasses.replace(scene.task_surface, friction=spec.task_friction)
+        )
     if not spec.randomise:
         return SimConfig(scene=scene, initial_base_xy=foot)
     ts, ss = scene.task_surface, scene.support_surface
@@ -184,12 +194,17 @@ def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
 def region_geometry(region_name: str, foot: tuple[float, float]) -> RegionGeometry:
     reg = bundled_region(region_name)
     return RegionGeometry(
-        centre_H=world_to_H(reg.task.centre, foot), u_H=np.asarray(reg.task.u), v_H=np.asarray(reg.task.v),
-        normal_H=np.asarray(reg.task.normal), half_size=(float(reg.task.half_size[0]), float(reg.task.half_size[1])),
+        centre_H=world_to_H(reg.task.centre, foot),
+        u_H=np.asarray(reg.task.u),
+        v_H=np.asarray(reg.task.v),
+        normal_H=np.asarray(reg.task.normal),
+        half_size=(float(reg.task.half_size[0]), float(reg.task.half_size[1])),
     )
 
 
-def make_controller(name: str, region_name: str, bundle: str | None = None) -> tuple[Controller, tuple[float, float], float]:
+def make_controller(
+    name: str, region_name: str, bundle: str | None = None
+) -> tuple[Controller, tuple[float, float], float]:
     """(controller, foot midpoint [m], time until it takes commands [s]) for a region."""
     reg = bundled_region(region_name)
     if name in ("bracing", "generic"):
@@ -209,13 +224,19 @@ def make_controller(name: str, region_name: str, bundle: str | None = None) -> t
         from shs_runtime.errors import ConfigError
 
         if bundle is None:
-            raise ConfigError("--controller policy needs a bundle", source="argument", key="--bundle",
-                              expected="a policy bundle directory")
+            raise ConfigError(
+                "--controller policy needs a bundle",
+                source="argument",
+                key="--bundle",
+                expected="a policy bundle directory",
+            )
         ref = support_reference(reg, "shs")
         cal = surface_calibration(reg, ref.foot_midpoint_world)
         pcfg = DualPolicyConfig(
-            calibration=PolicyCalibration(d_hat=cal.support_distance,
-                                          n_S_H=tuple(float(v) for v in cal.support_normal_H)),  # type: ignore[arg-type]
+            calibration=PolicyCalibration(
+                d_hat=cal.support_distance,
+                n_S_H=(float(cal.support_normal_H[0]), float(cal.support_normal_H[1]), float(cal.support_normal_H[2])),
+            ),
             support=SupportReference(joint_q=tuple(float(v) for v in ref.q_support)),
         )
         return DualPolicyController(load_bundle(bundle), pcfg), ref.foot_midpoint_world, 2.0
@@ -226,8 +247,14 @@ def build_task(spec: TrialSpec, foot: tuple[float, float], ready: float) -> Stat
     geo = region_geometry(spec.region, foot)
     t_start = RUNNER_PREP + ready + 0.2
     if spec.experiment == "exp1":
-        return StaticForceSteps(position_H=geo.position(spec.position), normal_H=geo.normal_H, levels=spec.levels,
-                                hold=spec.hold, settle=spec.settle, t_start=t_start)
+        return StaticForceSteps(
+            position_H=geo.position(spec.position),
+            normal_H=geo.normal_H,
+            levels=spec.levels,
+            hold=spec.hold,
+            settle=spec.settle,
+            t_start=t_start,
+        )
     return FigureEight(region=geo, force=spec.force, cycles=spec.cycles, t_start=t_start)
 
 
@@ -241,8 +268,9 @@ def run_trial(spec: TrialSpec) -> TrialData:
     backend = SimBackend(sim_cfg)
     n_world = np.asarray(sim_cfg.scene.task_surface.unit_normal())
     sink = EvalSink(backend, task, n_world)
-    runner = Runner(backend, controller=ctrl, task=task, inline_sinks=[sink],
-                    config=RunnerConfig(finally_damping_s=0.05))
+    runner = Runner(
+        backend, controller=ctrl, task=task, inline_sinks=[sink], config=RunnerConfig(finally_damping_s=0.05)
+    )
     duration = task.t_end + 0.5
     w0 = time.perf_counter()
     summary = runner.run(duration, handle_signals=False)
@@ -280,13 +308,15 @@ def trial_metrics(d: TrialData) -> dict[str, Any]:
         max_f = 0.0
         for k, w in enumerate(d.windows):
             m = d.in_window(w)
-            nxt = levels[k + 1] if k + 1 < len(levels) else w.force + (levels[1] - levels[0] if len(levels) > 1 else 10.0)
-            lr = M.level_sustained(d.force[m], w.force, nxt)
+            nxt = (
+                levels[k + 1] if k + 1 < len(levels) else w.force + (levels[1] - levels[0] if len(levels) > 1 else 10.0)
+            )
+            lr = mt.level_sustained(d.force[m], w.force, nxt)
             if d.fell:
-                lr = M.LevelResult(level=lr.level, mean=lr.mean, std=lr.std, sustained=False)
+                lr = mt.LevelResult(level=lr.level, mean=lr.mean, std=lr.std, sustained=False)
             res.append(lr)
             if not d.fell:
-                max_f = max(max_f, M.max_sustained_force(d.t[m], d.force[m]))
+                max_f = max(max_f, mt.max_sustained_force(d.t[m], d.force[m]))
         out["levels"] = levels
         out["level_mean"] = [r.mean for r in res]
         out["level_std"] = [r.std for r in res]
@@ -296,17 +326,22 @@ def trial_metrics(d: TrialData) -> dict[str, Any]:
     w = d.windows[0]
     m = d.in_window(w)
     e_p = d.p_hand[m] - d.p_target[m]
-    out["e_f"] = M.rms_force_error(d.force[m], d.target_force[m])
-    out["e_tan"] = M.rms_tangential_error(e_p, d.normal_H) if m.any() else float("nan")
+    out["e_f"] = mt.rms_force_error(d.force[m], d.target_force[m])
+    out["e_tan"] = mt.rms_tangential_error(e_p, d.normal_H) if m.any() else float("nan")
     out["mean_force"] = float(d.force[m].mean()) if m.any() else float("nan")
     out["contact_fraction"] = float(d.contact[m].mean()) if m.any() else 0.0
-    out["wobble"] = M.shoulder_wobble(d.t, d.shoulder, d.cycle_starts, d.period)
+    out["wobble"] = mt.shoulder_wobble(d.t, d.shoulder, d.cycle_starts, d.period)
     cm = m & d.contact
-    out["shoulder_rms_speed"] = M.rms_speed(d.t[cm], d.shoulder[cm]) if cm.sum() > 2 else float("nan")
+    out["shoulder_rms_speed"] = mt.rms_speed(d.t[cm], d.shoulder[cm]) if cm.sum() > 2 else float("nan")
     cmd = d.has_cmd
-    ep = M.episode_success(d.t[cmd], d.contact[cmd], d.force[cmd], d.target_force[cmd],
-                           M.tangential(d.p_hand[cmd] - d.p_target[cmd], d.normal_H)
-                           if cmd.any() else np.zeros((0, 3)), d.fell)
+    ep = mt.episode_success(
+        d.t[cmd],
+        d.contact[cmd],
+        d.force[cmd],
+        d.target_force[cmd],
+        mt.tangential(d.p_hand[cmd] - d.p_target[cmd], d.normal_H) if cmd.any() else np.zeros((0, 3)),
+        d.fell,
+    )
     out["has_window"] = ep.has_window
     out["hold_ratio"] = ep.hold_ratio
     out["success"] = ep.success
@@ -315,26 +350,51 @@ def trial_metrics(d: TrialData) -> dict[str, Any]:
     return out
 
 
-def exp_specs(experiment: Experiment, controller: str, *, trials: int = 3, bundle: str | None = None,
-              forces: tuple[float, ...] | None = None, regions: tuple[str, ...] | None = None,
-              positions: tuple[str, ...] = ("C", "UL", "UR", "LL", "LR"), cycles: int = 4) -> list[TrialSpec]:
+def exp_specs(
+    experiment: Experiment,
+    controller: str,
+    *,
+    trials: int = 3,
+    bundle: str | None = None,
+    forces: tuple[float, ...] | None = None,
+    regions: tuple[str, ...] | None = None,
+    positions: tuple[str, ...] = ("C", "UL", "UR", "LL", "LR"),
+    cycles: int = 4,
+) -> list[TrialSpec]:
     """All trials of an experiment for one controller; seeds are shared across controllers
     (trial k of every controller sees the same randomisation: paired comparisons)."""
     specs: list[TrialSpec] = []
     if experiment == "exp1":
         for p in positions:
             for k in range(trials):
-                specs.append(TrialSpec(experiment="exp1", controller=controller, position=p, trial=k,
-                                       seed=1000 * (1 + positions.index(p)) + k, bundle=bundle))
+                specs.append(
+                    TrialSpec(
+                        experiment="exp1",
+                        controller=controller,
+                        position=p,
+                        trial=k,
+                        seed=1000 * (1 + positions.index(p)) + k,
+                        bundle=bundle,
+                    )
+                )
     elif experiment in ("exp2", "transfer"):
         fs = forces or ((10.0, 25.0, 40.0, 55.0, 70.0) if experiment == "exp2" else (10.0, 25.0, 40.0, 55.0))
         regs = regions or (("T1",) if experiment == "exp2" else ("T2", "T3"))
         for r in regs:
             for f in fs:
                 for k in range(trials):
-                    specs.append(TrialSpec(experiment=experiment, controller=controller, region=r, force=f,
-                                           trial=k, seed=int(f) * 100 + k + (0 if r == "T1" else 50), bundle=bundle,
-                                           cycles=cycles))
+                    specs.append(
+                        TrialSpec(
+                            experiment=experiment,
+                            controller=controller,
+                            region=r,
+                            force=f,
+                            trial=k,
+                            seed=int(f) * 100 + k + (0 if r == "T1" else 50),
+                            bundle=bundle,
+                            cycles=cycles,
+                        )
+                    )
     else:
         raise UnknownNameError("experiment", experiment, ("exp1", "exp2", "transfer"))
     return specs
@@ -377,8 +437,14 @@ class MainJob:
     foot: tuple[float, float] = field(init=False)
 
     def __post_init__(self) -> None:
-        self.spec = TrialSpec(experiment="main", controller="bracing", region=self.region, force=self.force,
-                              randomise=False, cycles=self.cycles)
+        self.spec = TrialSpec(
+            experiment="main",
+            controller="bracing",
+            region=self.region,
+            force=self.force,
+            randomise=False,
+            cycles=self.cycles,
+        )
         self.controller, self.foot, ready = make_controller("bracing", self.region)
         task = build_task(self.spec, self.foot, ready)
         assert isinstance(task, FigureEight)
@@ -401,24 +467,42 @@ class MainJob:
         s = self._sink
         rows = s.rows
         d = TrialData(
-            spec=self.spec, t=np.array([r[0] for r in rows]), force=np.array([r[1] for r in rows]),
-            target_force=np.array([r[2] for r in rows]), contact=np.array([r[3] for r in rows], dtype=bool),
-            p_hand=np.array([r[4] for r in rows]).reshape(-1, 3), p_target=np.array([r[5] for r in rows]).reshape(-1, 3),
-            shoulder=np.array([r[6] for r in rows]).reshape(-1, 3), has_cmd=np.array([r[7] for r in rows], dtype=bool),
-            normal_H=s.n_world, windows=self.task.windows(), cycle_starts=self.task.cycle_starts(),
-            period=self.task.period, fell=fell,
+            spec=self.spec,
+            t=np.array([r[0] for r in rows]),
+            force=np.array([r[1] for r in rows]),
+            target_force=np.array([r[2] for r in rows]),
+            contact=np.array([r[3] for r in rows], dtype=bool),
+            p_hand=np.array([r[4] for r in rows]).reshape(-1, 3),
+            p_target=np.array([r[5] for r in rows]).reshape(-1, 3),
+            shoulder=np.array([r[6] for r in rows]).reshape(-1, 3),
+            has_cmd=np.array([r[7] for r in rows], dtype=bool),
+            normal_H=s.n_world,
+            windows=self.task.windows(),
+            cycle_starts=self.task.cycle_starts(),
+            period=self.task.period,
+            fell=fell,
         )
         return trial_metrics(d)
 
     def format(self, m: dict[str, Any]) -> str:
-        return (f"  task         bracing, {self.region}, figure-eight at {self.force:g} N, "
-                f"{self.cycles - self.task.skip_cycles} evaluated cycles\n"
-                f"  e_f          {m['e_f']:.2f} N   (paper SHS at 25 N: 3.3 N)\n"
-                f"  e_tan        {100 * m['e_tan']:.2f} cm  (paper SHS at 25 N: 3.1 cm)\n"
-                f"  contact      {100 * m['contact_fraction']:.1f} % of the steady window, "
-                f"mean force {m['mean_force']:.1f} N")
+        return (
+            f"  task         bracing, {self.region}, figure-eight at {self.force:g} N, "
+            f"{self.cycles - self.task.skip_cycles} evaluated cycles\n"
+            f"  e_f          {m['e_f']:.2f} N   (paper SHS at 25 N: 3.3 N)\n"
+            f"  e_tan        {100 * m['e_tan']:.2f} cm  (paper SHS at 25 N: 3.1 cm)\n"
+            f"  contact      {100 * m['contact_fraction']:.1f} % of the steady window, "
+            f"mean force {m['mean_force']:.1f} N"
+        )
 
 
 def save_npz(d: TrialData, path: Path) -> None:
-    np.savez_compressed(path, t=d.t, force=d.force, target_force=d.target_force, contact=d.contact,
-                        p_hand=d.p_hand, p_target=d.p_target, shoulder=d.shoulder)
+    np.savez_compressed(
+        path,
+        t=d.t,
+        force=d.force,
+        target_force=d.target_force,
+        contact=d.contact,
+        p_hand=d.p_hand,
+        p_target=d.p_target,
+        shoulder=d.shoulder,
+    )

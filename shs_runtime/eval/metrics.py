@@ -89,7 +89,7 @@ def max_sustained_force(t: FloatArray, force: FloatArray, window: float = 1.0) -
     if t.size < 2:
         return 0.0
     dt = float(np.median(np.diff(t)))
-    n = max(int(round(window / dt)), 2)
+    n = max(round(window / dt), 2)
     if f.size < n:
         return 0.0
     c1 = np.concatenate([[0.0], np.cumsum(f)])
@@ -125,7 +125,9 @@ def rms_tangential_error(e_p: FloatArray, normal: FloatArray) -> float:
     return float(np.sqrt(np.mean(np.sum(et * et, axis=1)))) if et.size else float("nan")
 
 
-def cycle_aligned(t: FloatArray, x: FloatArray, cycle_starts: Sequence[float], period: float, n_phase: int = 100) -> FloatArray:
+def cycle_aligned(
+    t: FloatArray, x: FloatArray, cycle_starts: Sequence[float], period: float, n_phase: int = 100
+) -> FloatArray:
     """Resample each complete cycle of `x` (N, d) on a common phase grid -> (cycles, n_phase, d)."""
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -226,7 +228,7 @@ class EpisodeResult:
     success: bool
 
 
-def episode_success(
+def episode_success(  # noqa: PLR0917 - the paper's criteria take these six signals
     t: FloatArray,
     contact: BoolArray,
     force: FloatArray,
@@ -241,8 +243,9 @@ def episode_success(
     window, and no early termination."""
     win = stable_contact_window(t, contact)
     if win is None:
-        return EpisodeResult(has_window=False, hold_ratio=float("nan"), position_mae=float("nan"),
-                             force_mae=float("nan"), success=False)
+        return EpisodeResult(
+            has_window=False, hold_ratio=float("nan"), position_mae=float("nan"), force_mae=float("nan"), success=False
+        )
     a, b = win
     e = np.asarray(position_error, dtype=float)[a:b]
     pos = float(np.mean(np.linalg.norm(e, axis=1))) if e.size else float("nan")

@@ -14,25 +14,41 @@ from typing import Any
 
 import numpy as np
 
-from shs_runtime.eval import metrics as M
-from shs_runtime.eval import stats as S
+from shs_runtime.eval import metrics as mt
+from shs_runtime.eval import stats as st
 from shs_runtime.eval.experiments import TrialData, save_npz
 
 #: Paper Table II (hardware, T1): force level -> (Generic e_f, SHS e_f, Generic e_tan, SHS e_tan) [N, cm].
-PAPER_TABLE2 = {10: (4.6, 3.3, 3.2, 3.3), 25: (7.9, 3.3, 3.3, 3.1), 40: (9.4, 4.8, 3.8, 2.7),
-                55: (13.1, 9.2, 5.1, 3.6), 70: (21.9, 19.0, 6.3, 5.7)}
+PAPER_TABLE2 = {
+    10: (4.6, 3.3, 3.2, 3.3),
+    25: (7.9, 3.3, 3.3, 3.1),
+    40: (9.4, 4.8, 3.8, 2.7),
+    55: (13.1, 9.2, 5.1, 3.6),
+    70: (21.9, 19.0, 6.3, 5.7),
+}
 #: Paper Experiment 1 (hardware): usable force per position [N].
-PAPER_EXP1 = {"SHS": {"C": 60, "UL": 60, "UR": 60, "LL": 40, "LR": 40}, "Generic": "40-50 N",
-              "Modular": "usable only at 10 N (LR); never > 13.5 N for 1 s"}
+PAPER_EXP1 = {
+    "SHS": {"C": 60, "UL": 60, "UR": 60, "LL": 40, "LR": 40},
+    "Generic": "40-50 N",
+    "Modular": "usable only at 10 N (LR); never > 13.5 N for 1 s",
+}
 
 
 def _rows(results: list[TrialData]) -> list[dict[str, Any]]:
     rows = []
     for d in results:
         s = d.spec
-        row: dict[str, Any] = {"experiment": s.experiment, "controller": s.controller, "region": s.region,
-                               "position": s.position, "force": s.force, "trial": s.trial, "seed": s.seed,
-                               "wall_time_s": round(d.wall_time_s, 2), "sim_time_s": round(d.sim_time_s, 2)}
+        row: dict[str, Any] = {
+            "experiment": s.experiment,
+            "controller": s.controller,
+            "region": s.region,
+            "position": s.position,
+            "force": s.force,
+            "trial": s.trial,
+            "seed": s.seed,
+            "wall_time_s": round(d.wall_time_s, 2),
+            "sim_time_s": round(d.sim_time_s, 2),
+        }
         for k, v in d.metrics.items():
             row[k] = v
         rows.append(row)
@@ -77,11 +93,11 @@ def exp1_summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         for p, trials in by_pos.items():
             levels = trials[0]["levels"]
             sus = np.array([t["sustained"] for t in trials], dtype=bool)
-            usable = M.usable_levels(sus, min_trials=min(2, len(trials)))
+            usable = mt.usable_levels(sus, min_trials=min(2, len(trials)))
             summary[c][p] = {
                 "levels": levels,
                 "usable": [bool(u) for u in usable],
-                "contiguous_usable_n": M.contiguous_usable(levels, usable),
+                "contiguous_usable_n": mt.contiguous_usable(levels, usable),
                 "max_sustained_1s_n": float(np.max([t["max_sustained_1s"] for t in trials])),
                 "trials": len(trials),
                 "falls": int(sum(bool(t["fell"]) for t in trials)),
@@ -100,9 +116,11 @@ def exp2_summary(rows: list[dict[str, Any]], experiment: str = "exp2") -> dict[s
         ent: dict[str, Any] = {"n": len(trials), "falls": int(sum(bool(t["fell"]) for t in trials))}
         for k in ("e_f", "e_tan", "wobble", "shoulder_rms_speed", "hold_ratio", "contact_fraction", "mean_force"):
             v = np.array([t[k] for t in trials], dtype=float)
-            ent[k] = {"mean": float(np.nanmean(v)) if np.any(np.isfinite(v)) else float("nan"),
-                      "sd": float(np.nanstd(v, ddof=1)) if np.sum(np.isfinite(v)) > 1 else float("nan"),
-                      "values": [float(x) for x in v]}
+            ent[k] = {
+                "mean": float(np.nanmean(v)) if np.any(np.isfinite(v)) else float("nan"),
+                "sd": float(np.nanstd(v, ddof=1)) if np.sum(np.isfinite(v)) > 1 else float("nan"),
+                "values": [float(x) for x in v],
+            }
         ent["success_rate"] = float(np.mean([bool(t["success"]) for t in trials]))
         out.setdefault(c, {}).setdefault(reg, {})[f"{f:g}"] = ent
     return out
@@ -121,12 +139,15 @@ def generic_vs_shs(ex2: dict[str, dict[str, dict[str, Any]]], region: str = "T1"
             g = np.array(a[f][k]["values"])
             s = np.array(b[f][k]["values"])
             ok = np.isfinite(g) & np.isfinite(s) if g.size == s.size else None
-            ci = S.bootstrap_ci(g[ok], s[ok], paired=True) if ok is not None and ok.sum() > 0 else S.Interval(
-                float("nan"), float("nan"), float("nan"))
+            ci = (
+                st.bootstrap_ci(g[ok], s[ok], paired=True)
+                if ok is not None and ok.sum() > 0
+                else st.Interval(float("nan"), float("nan"), float("nan"))
+            )
             out[f][k] = {
-                "hedges_g": S.hedges_g(g[np.isfinite(g)], s[np.isfinite(s)]),
-                "mann_whitney_p": S.mann_whitney(g[np.isfinite(g)], s[np.isfinite(s)]),
-                "wilcoxon_p": S.paired_wilcoxon(g[ok], s[ok]) if ok is not None else float("nan"),
+                "hedges_g": st.hedges_g(g[np.isfinite(g)], s[np.isfinite(s)]),
+                "mann_whitney_p": st.mann_whitney(g[np.isfinite(g)], s[np.isfinite(s)]),
+                "wilcoxon_p": st.paired_wilcoxon(g[ok], s[ok]) if ok is not None else float("nan"),
                 "diff_ci95": [ci.estimate, ci.low, ci.high],
             }
     return out
@@ -175,8 +196,14 @@ def plot_exp2(ex2: dict[str, dict[str, dict[str, Any]]], path: Path, region: str
         fs = sorted(d, key=float)
         x = [float(f) for f in fs]
         for ax, k, sc in ((axes[0], "e_f", 1.0), (axes[1], "e_tan", 100.0)):
-            ax.errorbar(x, [sc * d[f][k]["mean"] for f in fs], yerr=[sc * (d[f][k]["sd"] or 0) for f in fs],
-                        marker="o", capsize=3, label=f"{c} (sim)")
+            ax.errorbar(
+                x,
+                [sc * d[f][k]["mean"] for f in fs],
+                yerr=[sc * (d[f][k]["sd"] or 0) for f in fs],
+                marker="o",
+                capsize=3,
+                label=f"{c} (sim)",
+            )
     fp = sorted(PAPER_TABLE2)
     axes[0].plot(fp, [PAPER_TABLE2[f][1] for f in fp], "k--", label="paper SHS (hw)")
     axes[0].plot(fp, [PAPER_TABLE2[f][0] for f in fp], "k:", label="paper Generic (hw)")
@@ -214,8 +241,15 @@ def plot_traces(results: list[TrialData], path: Path, force: float = 55.0) -> No
         u /= np.linalg.norm(u)
         v = np.cross(n, u)
         ax.plot(d.p_target[m] @ u * 100, d.p_target[m] @ v * 100, "k-", lw=1)
-        sc = ax.scatter(d.p_hand[m] @ u * 100, d.p_hand[m] @ v * 100, c=d.force[m], s=3, cmap="viridis",
-                        vmin=0, vmax=max(2 * force, 1))
+        sc = ax.scatter(
+            d.p_hand[m] @ u * 100,
+            d.p_hand[m] @ v * 100,
+            c=d.force[m],
+            s=3,
+            cmap="viridis",
+            vmin=0,
+            vmax=max(2 * force, 1),
+        )
         ax.set_title(f"{c} at {force:g} N")
         ax.set_aspect("equal")
         ax.set_xlabel("u [cm]")
@@ -240,21 +274,31 @@ def write_report(out: Path, wall: dict[str, float] | None = None) -> Path:
     e2 = exp2_summary(rows, "exp2")
     tr = exp2_summary(rows, "transfer")
     cmp = generic_vs_shs(e2)
-    (out / "summary.json").write_text(json.dumps({"exp1": e1, "exp2": e2, "transfer": tr, "generic_vs_shs": cmp},
-                                                 indent=1, default=float) + "\n")
+    (out / "summary.json").write_text(
+        json.dumps({"exp1": e1, "exp2": e2, "transfer": tr, "generic_vs_shs": cmp}, indent=1, default=float) + "\n"
+    )
     if e1:
         plot_exp1(e1, out / "fig5a_exp1_capability.png")
     if e2:
         plot_exp2(e2, out / "fig5b_exp2_errors.png")
-    L = ["# SHS in simulation: experiment report", "",
-         "Measured in the MuJoCo sim (lockstep). Measured normal force: sim-truth contact force of the task",
-         "surface on the working hand (the evaluation F/T role); positions by FK from encoders + IMU in {H}.",
-         "Paper numbers are the hardware results (Sec. V).", ""]
+    L = [
+        "# SHS in simulation: experiment report",
+        "",
+        "Measured in the MuJoCo sim (lockstep). Measured normal force: sim-truth contact force of the task",
+        "surface on the working hand (the evaluation F/T role); positions by FK from encoders + IMU in {H}.",
+        "Paper numbers are the hardware results (Sec. V).",
+        "",
+    ]
     if e1:
-        L += ["## Experiment 1: force capability at fixed positions (T1)", "",
-              "Contiguous usable force (sustained in >= 2 of 3 trials; mean in [level, next level), "
-              "std <= max(2 N, 0.15 mean)); in brackets the maximum one-second sustained force.", "",
-              "| controller | C | UL | UR | LL | LR | falls |", "|---|---|---|---|---|---|---|"]
+        L += [
+            "## Experiment 1: force capability at fixed positions (T1)",
+            "",
+            "Contiguous usable force (sustained in >= 2 of 3 trials; mean in [level, next level), "
+            "std <= max(2 N, 0.15 mean)); in brackets the maximum one-second sustained force.",
+            "",
+            "| controller | C | UL | UR | LL | LR | falls |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for c, by in e1.items():
             cells = []
             for p in ("C", "UL", "UR", "LL", "LR"):
@@ -268,60 +312,96 @@ def write_report(out: Path, wall: dict[str, float] | None = None) -> Path:
         ps = PAPER_EXP1["SHS"]
         assert isinstance(ps, dict)
         L.append("| paper SHS (hw) | " + " | ".join(f"{ps[p]} N" for p in ("C", "UL", "UR", "LL", "LR")) + " | |")
-        L += [f"| paper Generic (hw) | {PAPER_EXP1['Generic']} | | | | | |",
-              f"| paper Modular (hw) | {PAPER_EXP1['Modular']} | | | | | |", ""]
+        L += [
+            f"| paper Generic (hw) | {PAPER_EXP1['Generic']} | | | | | |",
+            f"| paper Modular (hw) | {PAPER_EXP1['Modular']} | | | | | |",
+            "",
+        ]
     if e2:
-        L += ["## Experiment 2: figure-eight tracking in T1 (Table II)", "",
-              "e_f [N] and e_tan [cm], mean (SD) over trials; paper hardware values beside.", "",
-              "| force | " + " | ".join(f"{c} e_f" for c in e2) + " | paper Generic e_f | paper SHS e_f | "
-              + " | ".join(f"{c} e_tan" for c in e2) + " | paper Generic e_tan | paper SHS e_tan | "
-              + " | ".join(f"{c} hold/succ/falls" for c in e2) + " |",
-              "|" + "---|" * (1 + 3 * len(e2) + 4)]
+        L += [
+            "## Experiment 2: figure-eight tracking in T1 (Table II)",
+            "",
+            "e_f [N] and e_tan [cm], mean (SD) over trials; paper hardware values beside.",
+            "",
+            "| force | "
+            + " | ".join(f"{c} e_f" for c in e2)
+            + " | paper Generic e_f | paper SHS e_f | "
+            + " | ".join(f"{c} e_tan" for c in e2)
+            + " | paper Generic e_tan | paper SHS e_tan | "
+            + " | ".join(f"{c} hold/succ/falls" for c in e2)
+            + " |",
+            "|" + "---|" * (1 + 3 * len(e2) + 4),
+        ]
         forces = sorted({f for c in e2 for f in e2[c].get("T1", {})}, key=float)
         for f in forces:
-            p = PAPER_TABLE2.get(int(float(f)), (np.nan,) * 4)
+            pt = PAPER_TABLE2.get(int(float(f)), (np.nan,) * 4)
             ef = [e2[c].get("T1", {}).get(f) for c in e2]
             L.append(
                 f"| {f} | "
                 + " | ".join("-" if e is None else f"{_fmt(e['e_f']['mean'])} ({_fmt(e['e_f']['sd'])})" for e in ef)
-                + f" | {p[0]} | {p[1]} | "
-                + " | ".join("-" if e is None else f"{_fmt(e['e_tan']['mean'], 100)} ({_fmt(e['e_tan']['sd'], 100)})"
-                             for e in ef)
-                + f" | {p[2]} | {p[3]} | "
-                + " | ".join("-" if e is None else f"{_fmt(e['hold_ratio']['mean'], 1, 2)}/{e['success_rate']:.2f}/{e['falls']}"
-                             for e in ef) + " |")
+                + f" | {pt[0]} | {pt[1]} | "
+                + " | ".join(
+                    "-" if e is None else f"{_fmt(e['e_tan']['mean'], 100)} ({_fmt(e['e_tan']['sd'], 100)})" for e in ef
+                )
+                + f" | {pt[2]} | {pt[3]} | "
+                + " | ".join(
+                    "-" if e is None else f"{_fmt(e['hold_ratio']['mean'], 1, 2)}/{e['success_rate']:.2f}/{e['falls']}"
+                    for e in ef
+                )
+                + " |"
+            )
         L.append("")
         if cmp:
-            L += ["### Generic vs SHS (T1)", "",
-                  "Hedges' g > 0: Generic error greater; Mann-Whitney two-sided unadjusted; paired Wilcoxon and",
-                  "paired-bootstrap 95% CI of (Generic - SHS), paired by trial seed.", "",
-                  "| force | metric | g | MW p | Wilcoxon p | diff [95% CI] |", "|---|---|---|---|---|---|"]
+            L += [
+                "### Generic vs SHS (T1)",
+                "",
+                "Hedges' g > 0: Generic error greater; Mann-Whitney two-sided unadjusted; paired Wilcoxon and",
+                "paired-bootstrap 95% CI of (Generic - SHS), paired by trial seed.",
+                "",
+                "| force | metric | g | MW p | Wilcoxon p | diff [95% CI] |",
+                "|---|---|---|---|---|---|",
+            ]
             for f, by in cmp.items():
                 for k, s in by.items():
                     sc = 100.0 if k in ("e_tan", "wobble") else 1.0
                     d = s["diff_ci95"]
-                    L.append(f"| {f} | {k} | {_fmt(s['hedges_g'], 1, 2)} | {_fmt(s['mann_whitney_p'], 1, 3)} | "
-                             f"{_fmt(s['wilcoxon_p'], 1, 3)} | {_fmt(d[0], sc, 2)} [{_fmt(d[1], sc, 2)}, {_fmt(d[2], sc, 2)}] |")
+                    L.append(
+                        f"| {f} | {k} | {_fmt(s['hedges_g'], 1, 2)} | {_fmt(s['mann_whitney_p'], 1, 3)} | "
+                        f"{_fmt(s['wilcoxon_p'], 1, 3)} | {_fmt(d[0], sc, 2)} "
+                        f"[{_fmt(d[1], sc, 2)}, {_fmt(d[2], sc, 2)}] |"
+                    )
             L.append("")
-        L += ["Shoulder wobble [cm] and RMS speed [m/s] (mean over trials):", "",
-              "| force | " + " | ".join(f"{c} wobble | {c} speed" for c in e2) + " |",
-              "|" + "---|" * (1 + 2 * len(e2))]
+        L += [
+            "Shoulder wobble [cm] and RMS speed [m/s] (mean over trials):",
+            "",
+            "| force | " + " | ".join(f"{c} wobble | {c} speed" for c in e2) + " |",
+            "|" + "---|" * (1 + 2 * len(e2)),
+        ]
         for f in forces:
             cells = []
             for c in e2:
                 e = e2[c].get("T1", {}).get(f)
-                cells += ["-", "-"] if e is None else [_fmt(e["wobble"]["mean"], 100, 2),
-                                                       _fmt(e["shoulder_rms_speed"]["mean"], 1, 3)]
+                cells += (
+                    ["-", "-"]
+                    if e is None
+                    else [_fmt(e["wobble"]["mean"], 100, 2), _fmt(e["shoulder_rms_speed"]["mean"], 1, 3)]
+                )
             L.append(f"| {f} | " + " | ".join(cells) + " |")
         L.append("")
     if tr:
-        L += ["## Transfer (T2: +5 cm lateral, T3: +5 cm vertical)", "",
-              "| controller | region | force | e_f [N] | e_tan [cm] | hold | falls |", "|---|---|---|---|---|---|---|"]
+        L += [
+            "## Transfer (T2: +5 cm lateral, T3: +5 cm vertical)",
+            "",
+            "| controller | region | force | e_f [N] | e_tan [cm] | hold | falls |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for c, regs in tr.items():
             for reg, by in regs.items():
                 for f, e in sorted(by.items(), key=lambda kv: float(kv[0])):
-                    L.append(f"| {c} | {reg} | {f} | {_fmt(e['e_f']['mean'])} | {_fmt(e['e_tan']['mean'], 100)} | "
-                             f"{_fmt(e['hold_ratio']['mean'], 1, 2)} | {e['falls']} |")
+                    L.append(
+                        f"| {c} | {reg} | {f} | {_fmt(e['e_f']['mean'])} | {_fmt(e['e_tan']['mean'], 100)} | "
+                        f"{_fmt(e['hold_ratio']['mean'], 1, 2)} | {e['falls']} |"
+                    )
         L += ["", "Paper (hw): over 10-55 N, e_f 5.2-6.2 N and e_tan 2.8-3.4 cm across T1-T3.", ""]
     if wall:
         L += ["## Wall time", ""] + [f"- {k}: {v:.0f} s" for k, v in wall.items()] + [""]

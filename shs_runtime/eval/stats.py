@@ -57,8 +57,13 @@ class Interval:
 
 
 def bootstrap_ci(
-    a: FloatArray, b: FloatArray | None = None, *, paired: bool = False, level: float = 0.95,
-    n_resamples: int = 5000, seed: int = 0,
+    a: FloatArray,
+    b: FloatArray | None = None,
+    *,
+    paired: bool = False,
+    level: float = 0.95,
+    n_resamples: int = 5000,
+    seed: int = 0,
 ) -> Interval:
     """Bootstrap percentile CI of mean(a) (b None), of mean(a - b) (paired), or of
     mean(a) - mean(b) (independent groups)."""
@@ -75,8 +80,9 @@ def bootstrap_ci(
         b = np.asarray(b, dtype=float)
         if a.size == 0 or b.size == 0:
             return Interval(float("nan"), float("nan"), float("nan"))
-        boot = (a[rng.integers(0, a.size, (n_resamples, a.size))].mean(axis=1)
-                - b[rng.integers(0, b.size, (n_resamples, b.size))].mean(axis=1))
+        boot = a[rng.integers(0, a.size, (n_resamples, a.size))].mean(axis=1) - b[
+            rng.integers(0, b.size, (n_resamples, b.size))
+        ].mean(axis=1)
         est = float(a.mean() - b.mean())
     alpha = (1.0 - level) / 2.0
     return Interval(est, float(np.quantile(boot, alpha)), float(np.quantile(boot, 1.0 - alpha)))

@@ -75,19 +75,23 @@ def design_support_configuration(t: DesignTargets) -> tuple[FloatArray, tuple[fl
         ps = kin.data.oMf[fl]
         pw = kin.data.oMf[fr]
         c = kin.com(qp)
-        return np.concatenate([
-            10.0 * (ps.translation + off - ps_goal),
-            10.0 * (pw.translation + off - pw_goal),
-            ps.rotation @ tips["left"].push_axis + n,
-            pw.rotation @ tips["right"].push_axis + n,
-            [10.0 * (c[0] - t.lean)],
-            0.05 * (x[:18] - x_nom[:18]),
-        ])
+        return np.concatenate(
+            [
+                10.0 * (ps.translation + off - ps_goal),
+                10.0 * (pw.translation + off - pw_goal),
+                ps.rotation @ tips["left"].push_axis + n,
+                pw.rotation @ tips["right"].push_axis + n,
+                [10.0 * (c[0] - t.lean)],
+                0.05 * (x[:18] - x_nom[:18]),
+            ]
+        )
 
     sel = [a for a, _ in pairs] + [waist] + list(la) + list(ra)
     lo = np.concatenate([desc.q_lower[sel] + 0.03, [-0.6]])
     hi = np.concatenate([desc.q_upper[sel] - 0.03, [0.4]])
-    x0 = np.concatenate([[-0.312, 0.669, -0.363, 0.0], [-1.2, 0.2, 0, 0.3, 0, 0, 0], [-1.2, -0.2, 0, 0.3, 0, 0, 0], [0.0]])
+    x0 = np.concatenate(
+        [[-0.312, 0.669, -0.363, 0.0], [-1.2, 0.2, 0, 0.3, 0, 0, 0], [-1.2, -0.2, 0, 0.3, 0, 0, 0], [0.0]]
+    )
     sol = least_squares(residual, np.clip(x0, lo + 1e-6, hi - 1e-6), bounds=(lo, hi), max_nfev=400)
     q = unpack(sol.x)
     assert q.shape == (NUM_JOINTS,)
@@ -96,9 +100,7 @@ def design_support_configuration(t: DesignTargets) -> tuple[FloatArray, tuple[fl
 
 #: The built-in "Generic" design: a region centred like the training-set medoid would be
 #: (chest height, straight ahead of the working shoulder), with a milder lean.
-GENERIC_TARGETS = DesignTargets(
-    lean=0.17, work_point_world=(0.50, -0.20, 1.00), support_point_world=(0.50, 0.35, 1.05)
-)
+GENERIC_TARGETS = DesignTargets(lean=0.17, work_point_world=(0.50, -0.20, 1.00), support_point_world=(0.50, 0.35, 1.05))
 
 
 @lru_cache(maxsize=8)
@@ -130,8 +132,10 @@ def support_reference(region: TaskRegion, variant: str = "shs") -> BracingRefere
         q, b_gen = _designed(GENERIC_TARGETS)
         b = b_task
         # Its contact point relative to its own feet, moved into the region's {H}.
-        sp = np.asarray(GENERIC_TARGETS.support_point_world) - np.array([b_gen[0], b_gen[1], 0.0]) + np.array(
-            [b_task[0], b_task[1], 0.0]
+        sp = (
+            np.asarray(GENERIC_TARGETS.support_point_world)
+            - np.array([b_gen[0], b_gen[1], 0.0])
+            + np.array([b_task[0], b_task[1], 0.0])
         )
         name = "generic"
     else:
@@ -171,7 +175,9 @@ def bundled_region(name: str) -> TaskRegion:
     from shs_runtime.trso.regions import resolve
 
     t1 = load_bundled_region("T1")
-    du = np.asarray(t1.task.u) * (0.05 if name == "T2" else 0.0) + np.asarray(t1.task.v) * (0.05 if name == "T3" else 0.0)
+    du = np.asarray(t1.task.u) * (0.05 if name == "T2" else 0.0) + np.asarray(t1.task.v) * (
+        0.05 if name == "T3" else 0.0
+    )
     c = tuple(float(v) for v in np.asarray(t1.spec.task_region.centre) + du)
     spec = replace(t1.spec, name=name, task_region=replace(t1.spec.task_region, centre=c))  # type: ignore[arg-type]
     return resolve(spec, f"{t1.source} shifted", t1.sha256)

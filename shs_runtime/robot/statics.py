@@ -122,7 +122,9 @@ def solve_braced_statics(
     pin.framesForwardKinematics(model, data, q_pin)
     mg = float(pin.computeTotalMass(model)) * 9.81
     p_w = data.oMf[kin.frame_id(work_frame)].translation.copy()
-    feet_mid = 0.5 * (data.oMf[kin.frame_id("left_foot")].translation + data.oMf[kin.frame_id("right_foot")].translation)
+    feet_mid = 0.5 * (
+        data.oMf[kin.frame_id("left_foot")].translation + data.oMf[kin.frame_id("right_foot")].translation
+    )
     z_ref = np.asarray(zmp_ref, dtype=float) if zmp_ref is not None else feet_mid[:2]
     p0 = np.array([z_ref[0], z_ref[1], 0.0])
     f_w = np.asarray(work_force, dtype=float)
@@ -157,7 +159,10 @@ def solve_braced_statics(
         external[support_frame] = f_s
     st = solve_standing_statics(kin, q_pin, external)
     f_floor = -(f_known + f_s)
-    m_floor = -(m_known + (np.cross(data.oMf[kin.frame_id(support_frame)].translation - p0, f_s) if support_frame else 0.0))
+    m_support = np.zeros(3)
+    if support_frame is not None:
+        m_support = np.cross(data.oMf[kin.frame_id(support_frame)].translation - p0, f_s)
+    m_floor = -(m_known + m_support)
     fz = max(float(f_floor[2]), 1e-6)
     zmp = np.array([p0[0] - m_floor[1] / fz, p0[1] + m_floor[0] / fz])
     return BracedStaticsResult(tau=st.tau, support_force=f_s, foot_wrench=st.foot_wrench, zmp=zmp)
