@@ -118,12 +118,14 @@ class ActorSession:
     Args:
         bundle: the loaded bundle.
         actor: "arm" or "body".
+        output: contiguous float32 buffer of the actor's action size that ONNX Runtime writes
+            into (e.g. a view into the combined action); default a private buffer.
 
     Raises:
         OnnxSignatureError: ONNX Runtime cannot load the graph or its output is not 1xN.
     """
 
-    def __init__(self, bundle: PolicyBundle, actor: str) -> None:
+    def __init__(self, bundle: PolicyBundle, actor: str, output: NDArray[np.float32] | None = None) -> None:
         info = bundle.onnx[actor]
         self.actor = actor
         self.path = info.path
@@ -145,7 +147,11 @@ class ActorSession:
             self.clip = norm[2]
         self._tmp = np.zeros(OBS_SIZE)
         self.input = np.zeros((1, OBS_SIZE), np.float32)
-        self.output = np.zeros((1, self.dim), np.float32)
+        if output is None:
+            output = np.zeros(self.dim, np.float32)
+        if output.dtype != np.float32 or output.size != self.dim or not output.flags.c_contiguous:
+            raise ValueError(f"{actor}: output buffer must be {self.dim} contiguous float32")
+        self.output = output.reshape(1, self.dim)
         self.binding = self.session.io_binding()
         self.binding.bind_input(info.input_name, "cpu", 0, np.float32, [1, OBS_SIZE],
                                 self.input.ctypes.data)
@@ -197,8 +203,12 @@ class DualPolicyController:
         self.builder = ObservationBuilder(
             self.wbkr, bundle.obs_joint_idx, bundle.q0[bundle.obs_joint_idx]
         )
-        self.arm = ActorSession(bundle, "arm")
-        self.body = ActorSession(bundle, "body")
+        n_arm = ACTOR_DIMS["arm"]
+        self.action = np.zeros(NUM_JOINTS, np.float32)
+        """a_t = [a_w, a_b] of the last tick (after clipping); a_{t-1} of the next. The two
+        sessions write their outputs straight into its two halves (no concatenation)."""
+        self.arm = ActorSession(bundle, "arm", self.action[:n_arm])
+        self.body = ActorSession(bundle, "body", self.action[n_arm:])
         self.action_idx = bundle.action_joint_idx
         self.q0_action = bundle.q0[self.action_idx]
         self.scale_action = bundle.action_scale[self.action_idx]
@@ -206,11 +216,6 @@ class DualPolicyController:
         self.kp = bundle.kp.copy()
         self.kd = bundle.kd.copy()
         self.k_star = self._k_star()
-        n_arm = ACTOR_DIMS["arm"]
-        self.action = np.zeros(NUM_JOINTS)
-        """a_t = [a_w, a_b] of the last tick (after clipping); a_{t-1} of the next."""
-        self._a_w = self.action[:n_arm]
-        self._a_b = self.action[n_arm:]
         self._tmp = np.zeros(NUM_JOINTS)
         self.q_target = bundle.q0.copy()
         """q* of the last tick [rad], motor order."""
@@ -242,6 +247,7 @@ class DualPolicyController:
             out = s.run(zero)
             if not np.all(np.isfinite(out)):
                 raise PolicyOutputError(f"{s.path}: non-finite output on the zero observation")
+        self.action[:] = 0.0
 
     # -- Controller protocol -------------------------------------------------------------
     def reset(self, state: RobotState, context: ControllerContext) -> None:
@@ -285,23 +291,21 @@ class DualPolicyController:
             force = self._no_task_force
         obs = self.builder.build(state, self._hand_H, force, self.action)
         t1 = time.perf_counter_ns()
-        a_w = self.arm.run(obs)
+        self.arm.run(obs)  # writes a_w into action[:7]
         t2 = time.perf_counter_ns()
-        a_b = self.body.run(obs)
+        self.body.run(obs)  # writes a_b into action[7:]
         t3 = time.perf_counter_ns()
         a = self.action
-        self._a_w[:] = a_w[0]
-        self._a_b[:] = a_b[0]
         if not math.isfinite(float(a.sum())):
-            bad = "arm" if not np.all(np.isfinite(a_w)) else "body"
-            path = (self.arm if bad == "arm" else self.body).path
             j = int(np.flatnonzero(~np.isfinite(a))[0])
+            path = (self.arm if j < ACTOR_DIMS["arm"] else self.body).path
             raise PolicyOutputError(
                 f"{path}: non-finite action for {self.desc.joint_names[self.action_idx[j]]} "
                 f"at policy tick {self.ticks}"
             )
         if self.clip is not None:
-            np.clip(a, -self.clip, self.clip, out=a)
+            np.minimum(a, self.clip, out=a)
+            np.maximum(a, -self.clip, out=a)
         np.minimum(self.action_min, a, out=self.action_min)
         np.maximum(self.action_max, a, out=self.action_max)
         tmp = self._tmp

@@ -196,7 +196,7 @@ class ObservationBuilder:
         state: RobotState,
         p_hand_H: FloatArray,
         force: float,
-        prev_action: FloatArray,
+        prev_action: NDArray[np.floating[Any]],
     ) -> FloatArray:
         """Fill and return `obs` (143,) for this tick.
 
