@@ -26,8 +26,9 @@ base-linear block of D follows from keeping the sole midpoint at p0:
 J_mid v = dp0  =>  v_lin = J_mid,lin^-1 (dp0 - J_mid,ang w - J_mid,joints dq).
 
 Hand contact points: each hand touches a surface at the extreme point of its collision
-capsule along the palm axis (default +x of the hand frame: the G1 rubber hand pushes
-end-on, so the force runs along the forearm and the 5 Nm wrist motors carry little of it).
+capsule along its palm-normal axis a (default `push_axis`: from the wrist-yaw joint through
+the far cap of the capsule, ~7.6 deg off the hand's +x axis; the G1 rubber hand pushes
+end-on, so the force passes through the wrist and the 5 Nm wrist motors carry little of it).
 A Pinocchio frame `{side}_hand_contact` is added at that point.
 """
 
@@ -61,6 +62,35 @@ KSTAR_LAYOUT: tuple[str, ...] = ("s", "r_torso", "r_support_shoulder", "r_workin
                                  "r_support_elbow", "r_support_hand")
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def push_axis(desc: RobotDescription, side: Side) -> FloatArray:
+    """Default palm-normal axis of a hand, in its hand frame: from the wrist-yaw joint through
+    the centre of the far cap of the hand capsule.
+
+    A contact force along this line passes through the wrist-yaw axis, so the 5 Nm wrist
+    motors carry the least of it (the G1 rubber hand pushes end-on, knuckles first). For the
+    G1 it is about 7.6 deg off the hand's +x axis, towards the body midline.
+    """
+    body = desc.body(f"{side}_hand_link")
+    caps = [g for g in body.geoms if g.type == "capsule"]
+    if not caps:
+        return np.array([1.0, 0.0, 0.0])
+    g = caps[0]
+    axis = quat_to_matrix(g.quat_wxyz)[:, 2]
+    ends = [g.pos + sgn * g.size[1] * axis for sgn in (-1.0, 1.0)]
+    end = max(ends, key=lambda e: float(e[0]))
+    a = end + body.pos  # the wrist-yaw joint is at -body.pos in the hand frame
+    return np.asarray(a / np.linalg.norm(a))
+
+
+def palm_axes(desc: RobotDescription, palm_axis: tuple[float, float, float] | None) -> dict[str, FloatArray]:
+    """Palm-normal axis per hand: `push_axis` by default, else `palm_axis` for the right hand
+    and its mirror image (x, -y, z) for the left."""
+    if palm_axis is None:
+        return {side: push_axis(desc, side) for side in ("left", "right")}  # type: ignore[arg-type]
+    a = np.asarray(palm_axis, dtype=float) / np.linalg.norm(palm_axis)
+    return {"right": a, "left": a * np.array([1.0, -1.0, 1.0])}
 
 
 def hand_contact_offset(desc: RobotDescription, side: Side, palm_axis: FloatArray) -> FloatArray:
@@ -140,7 +170,8 @@ class SupportModel:
 
     Args:
         working_side: the task hand.
-        palm_axis: palm-normal axis in the hand frame (unit, normalised here).
+        palm_axis: palm-normal axis of the right hand in its hand frame (the left one is
+            mirrored); None: `push_axis` of each hand.
         knee_angle: fixed knee bend of both legs [rad].
         desc: robot description (default: the bundled G1).
     """
@@ -149,20 +180,20 @@ class SupportModel:
         self,
         *,
         working_side: Side = "right",
-        palm_axis: tuple[float, float, float] = (1.0, 0.0, 0.0),
+        palm_axis: tuple[float, float, float] | None = None,
         knee_angle: float | None = None,
         desc: RobotDescription | None = None,
     ) -> None:
         self.desc = desc or default_description()
         self.working_side: Side = working_side
         self.support_side: Side = "left" if working_side == "right" else "right"
-        self.palm_axis = np.asarray(palm_axis, dtype=float) / np.linalg.norm(palm_axis)
+        self.palm_axes = palm_axes(self.desc, palm_axis)
         kf = self.desc.keyframe_q("knees_bent_stand")
         self.knee_angle = float(kf[self.desc.joint_index("left_knee_joint")] if knee_angle is None else knee_angle)
         kin = RobotKinematics.build(self.desc)
         self.contact_offset: dict[str, FloatArray] = {}
         for side in ("left", "right"):
-            off = hand_contact_offset(self.desc, side, self.palm_axis)  # type: ignore[arg-type]
+            off = hand_contact_offset(self.desc, side, self.palm_axes[side])  # type: ignore[arg-type]
             self.contact_offset[side] = off
             pid = kin.model.getFrameId(f"{side}_palm")
             pf = kin.model.frames[pid]
@@ -194,6 +225,8 @@ class SupportModel:
             f"{working_side}_shoulder_pitch_link", f"{self.support_side}_elbow_link",
             f"{self.support_side}_palm"))
         self.mass = float(pin.computeTotalMass(self.model))
+        self.a_w = self.palm_axes[working_side]
+        self.a_s = self.palm_axes[self.support_side]
         self._base_cache: tuple[bytes, FloatArray] | None = None
 
     # -- configuration --------------------------------------------------------------------
@@ -256,7 +289,7 @@ class SupportModel:
             M = d.oMf[self.f_sc]
             z = np.zeros((3, NXS))
             return SharedKinematics(q_pin=q, D=np.zeros((self.nv, NXS + NQW)), p_s=M.translation.copy(), J_ps=z,
-                                    n_s=M.rotation @ self.palm_axis, J_ns=z,
+                                    n_s=M.rotation @ self.a_s, J_ns=z,
                                     foot_mid=0.5 * sum(d.oMf[f].translation for f in self.f_feet))
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
@@ -278,7 +311,7 @@ class SupportModel:
         D[0:3] = np.linalg.solve(J_mid[:, 0:3], rhs)
         J = pin.getFrameJacobian(m, d, self.f_sc, _LWA)
         p_s = d.oMf[self.f_sc].translation.copy()
-        n_s = d.oMf[self.f_sc].rotation @ self.palm_axis
+        n_s = d.oMf[self.f_sc].rotation @ self.a_s
         J_ps = J[:3] @ D[:, :NXS]
         J_ns = -_skew(n_s) @ J[3:] @ D[:, :NXS]
         return SharedKinematics(q_pin=q, D=D, p_s=p_s, J_ps=J_ps, n_s=n_s, J_ns=J_ns, foot_mid=foot_mid)
@@ -302,7 +335,7 @@ class SupportModel:
                 com[i] = pin.centerOfMass(m, d, q, False)
                 M = pin.updateFramePlacement(m, d, self.f_wc)
                 p_w[i] = M.translation
-                n_w[i] = M.rotation @ self.palm_axis
+                n_w[i] = M.rotation @ self.a_w
             z = np.zeros((n, 3, 0))
             return SampleKinematics(com=com, J_com=z, p_w=p_w, J_pw=z, n_w=n_w, J_nw=z)
         J_c = np.empty((n, 3, self.nv))
@@ -314,7 +347,7 @@ class SupportModel:
             com[i] = d.com[0]
             M = pin.updateFramePlacement(m, d, self.f_wc)
             p_w[i] = M.translation
-            n_w[i] = M.rotation @ self.palm_axis
+            n_w[i] = M.rotation @ self.a_w
             J_w[i] = pin.getFrameJacobian(m, d, self.f_wc, _LWA)
         D = shared.D
         J_pw = J_w[:, :3] @ D
@@ -343,8 +376,8 @@ class SupportModel:
         m, d = self.model, self.data
         pin.framesForwardKinematics(m, d, q_pin)
         out = {}
-        for side, f in (("working", self.f_wc), ("support", self.f_sc)):
-            out[side] = (d.oMf[f].translation.copy(), d.oMf[f].rotation @ self.palm_axis)
+        for side, f, a in (("working", self.f_wc, self.a_w), ("support", self.f_sc, self.a_s)):
+            out[side] = (d.oMf[f].translation.copy(), d.oMf[f].rotation @ a)
         return out
 
     def com(self, q_pin: FloatArray) -> FloatArray:

@@ -266,7 +266,7 @@ def build_configuration(problem: TrsoProblem, x: FloatArray, ev: Evaluation, sol
         region_name=reg.name, region_file=reg.source, region_sha256=reg.sha256, robot=m.desc.name,
         working_side=reg.working_side, joint_names=tuple(m.desc.joint_names), x_s=x_s.copy(),
         base_position=base_pos, base_quat_wxyz=base_quat, k_star=k_star,
-        contact_offset=m.contact_offset[m.working_side], palm_axis=m.palm_axis.copy(),
+        contact_offset=m.contact_offset[m.working_side], palm_axis=m.a_w.copy(),
         support=SupportHandDiagnostics(contact_point=ev.p_s.copy(), palm_position=kp0[f"{m.support_side}_palm"],
                                        plane_distance=plane_d, region_margin=sup_margin, angle_error_deg=sup_ang),
         samples=samples, solver=solver, valid=valid, violations=tuple(violations),

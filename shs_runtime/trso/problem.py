@@ -117,9 +117,11 @@ class Tolerances:
 class TrsoSettings:
     """Everything about the optimiser that is not the region."""
 
-    palm_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
-    """Palm-normal axis in the hand frame (both hands): the direction the hand pushes. The
-    G1 rubber hand pushes end-on (+x, along the forearm)."""
+    palm_axis: tuple[float, float, float] | None = None
+    """Palm-normal axis of the right hand in its hand frame (the left hand uses the mirror
+    image): the direction the hand pushes, aligned with -n by the orientation terms. None:
+    from the wrist-yaw joint through the far cap of the hand capsule (`model.push_axis`,
+    ~(0.991, -0.132, 0) for the right hand: end-on, through the wrist)."""
     knee_angle: float | None = None
     """Fixed knee bend [rad]; None: the `knees_bent_stand` keyframe (0.669)."""
     weights: TrsoWeights = field(default_factory=TrsoWeights)
@@ -154,8 +156,9 @@ class TrsoSettings:
 
     def validate(self, source: str) -> None:
         """Range checks with dotted keys."""
-        require(float(np.linalg.norm(self.palm_axis)) > 1e-6, "palm_axis must be non-zero", source=source,
-                key="palm_axis", found=list(self.palm_axis))
+        if self.palm_axis is not None:
+            require(float(np.linalg.norm(self.palm_axis)) > 1e-6, "palm_axis must be non-zero", source=source,
+                    key="palm_axis", found=list(self.palm_axis))
         self.weights.check(source, "weights.")
         for key in ("zmp_margin", "support_margin", "joint_limit_margin"):
             v = getattr(self, key)

@@ -1,14 +1,17 @@
-# T1: the primary task region (paper Sec. IV). Default MuJoCo scene (hal/sim/scene.py):
-# task panel face at x = 0.50 m, support panel coplanar to its left.
+# T1: the primary task region
+# Geometry of the default MuJoCo scene (hal/sim/scene.py): the task panel's face is the plane
+# x = 0.50 m (normal -x, towards the robot), the support panel is coplanar to its left
+# (y 0.15..0.55 m). Regenerate the solved configuration with:
+#   shs-trso optimise shs_runtime/trso/data/t1.yaml --out shs_runtime/trso/data/t1_support.yaml
 format: shs-trso-region/1
 name: T1
-description: 20 x 20 cm region at chest height in front of the right shoulder; left hand braces on the support panel.
+description: 20 x 20 cm at shoulder height in front of the right shoulder; the left hand braces on the support panel.
 working_side: right
 task_surface:
   point: [0.50, -0.20, 1.00]
   normal: [-1.0, 0.0, 0.0]
 task_region:
-  centre: [0.50, -0.15, 0.95]
+  centre: [0.50, -0.15, 1.00]
   size: [0.20, 0.20]
 samples:
   grid: [2, 2]
@@ -18,7 +21,7 @@ support_surface:
   point: [0.50, 0.35, 1.00]
   normal: [-1.0, 0.0, 0.0]
 support_region:
-  centre: [0.50, 0.30, 1.00]
+  centre: [0.50, 0.30, 1.05]
   size: [0.20, 0.20]
 friction:
   ground: 0.8
