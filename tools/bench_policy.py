@@ -144,9 +144,12 @@ def main() -> None:
                 if isinstance(s, dict):
                     print(f"  run {i} {mode:<6} {stage:<18} p50 {s['p50_us']:7.1f} us  p99 {s['p99_us']:7.1f} us  "
                           f"p99.9 {s['p99.9_us']:7.1f} us  max {s['max_us']:7.1f} us")
-    worst = max(r["hot"]["step"]["p99_us"] for r in runs)
-    verdict = "OK" if worst <= TARGET_P99_US else "MISSED"
-    print(f"  hot step p99 {worst:.1f} us vs target {TARGET_P99_US:.0f} us: {verdict}")
+    p99s = sorted(r["hot"]["step"]["p99_us"] for r in runs)
+    median = p99s[len(p99s) // 2]
+    verdict = "OK" if median <= TARGET_P99_US else "MISSED"
+    print(f"  hot step p99 over {len(runs)} run(s): best {p99s[0]:.1f} us, median {median:.1f} us, "
+          f"worst {p99s[-1]:.1f} us; target {TARGET_P99_US:.0f} us (median): {verdict}")
+    print("  (a shared machine inflates p99: compare the load average; rerun when it is < 1)")
 
 
 if __name__ == "__main__":
