@@ -8,8 +8,8 @@ Each 50 Hz tick::
     q*    = q0 + scale * a_t          mapped by joint name into motor order, PD-tracked
 
 Both ONNX Runtime sessions are single-threaded (intra/inter-op 1, sequential) and run with
-IO binding on preallocated float32 buffers, so the hot path allocates nothing but the
-returned `JointTargets`. At task activation (`reset`) {H} is latched from the IMU, a_{-1} = 0
+IO binding on preallocated float32 buffers, so the hot path allocates nothing but
+Pinocchio's small temporaries and the returned `JointTargets`. At task activation (`reset`) {H} is latched from the IMU, a_{-1} = 0
 and the constant observation slices (k*, n_S, d_hat) are set.
 """
 
