@@ -256,7 +256,7 @@ class Wbkr:
         """world_R_pelvis from the IMU orientation world_R_imu (into `out` if given)."""
         R = quat_matrix_into(imu_quat_wxyz, np.empty((3, 3)) if out is None else out)
         if self.imu_is_pelvis:
-            return R if out is None else out
+            return R
         res = R @ self.pelvis_R_imu.T
         if out is None:
             return res
