@@ -288,3 +288,28 @@ def test_measured_matches_mujoco_truth(desc: RobotDescription):
         assert heading.yaw == pytest.approx(0.7, abs=1e-3)
     finally:
         backend.close()
+
+
+def test_imu_mounted_rotated_in_the_pelvis(desc: RobotDescription, kin):
+    """An IMU site rotated in the pelvis: attitude and gyro are mapped back to the pelvis."""
+    import dataclasses
+
+    pelvis = desc.body("pelvis")
+    imu_q = np.array([math.cos(0.2), 0.0, 0.0, math.sin(0.2)])  # 0.4 rad about z
+    sites = tuple(dataclasses.replace(s, quat_wxyz=imu_q) if s.name == "imu_in_pelvis" else s for s in pelvis.sites)
+    bodies = tuple(dataclasses.replace(b, sites=sites) if b.name == "pelvis" else b for b in desc.bodies)
+    rotated = RobotKinematics.build(dataclasses.replace(desc, bodies=bodies))
+    rng = np.random.default_rng(7)
+    q = rng.uniform(desc.q_lower, desc.q_upper)
+    att, dq, omega = _random_attitude(rng), rng.normal(size=NUM_JOINTS), rng.normal(size=3)
+    ref, v_ref = np.zeros(21), np.zeros(3)
+    w = Wbkr(kin)
+    w.measured(q, att, w.heading_from_imu(att), ref, dq=dq, gyro=omega, out_v_w_sh=v_ref)
+    wr = Wbkr(rotated)
+    assert not wr.imu_is_pelvis
+    imu_att = _qmul(att, imu_q)  # world_R_imu = world_R_pelvis pelvis_R_imu
+    gyro_imu = quat_to_matrix(imu_q).T @ omega
+    out, v = np.zeros(21), np.zeros(3)
+    wr.measured(q, imu_att, wr.heading_from_imu(imu_att), out, dq=dq, gyro=gyro_imu, out_v_w_sh=v)
+    np.testing.assert_allclose(out, ref, atol=1e-12)
+    np.testing.assert_allclose(v, v_ref, atol=1e-12)
