@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
 from policies.bracing import BracingReference, SurfaceCalibration, add_tip_frames, place_flat
+from shs_runtime.errors import ShsError
 from shs_runtime.robot.description import NUM_JOINTS, default_description
 from shs_runtime.robot.pinocchio_model import RobotKinematics
 from shs_runtime.trso.regions import TaskRegion, load_bundled_region
@@ -117,6 +118,39 @@ def region_targets(region: TaskRegion, lean: float = 0.21) -> DesignTargets:
     )
 
 
+def trso_reference(region: TaskRegion) -> BracingReference | None:
+    """The bundled TRSO support configuration of `region` as a `BracingReference`, or None
+    when none is bundled (or it is marked invalid).
+
+    Posture: the sample nearest the region centre at the lowest force (legs, waist and the
+    supporting arm are shared by all samples; the working arm is re-solved online by IK).
+    """
+    from shs_runtime.trso.support import load_bundled_configuration
+
+    try:
+        sc = load_bundled_configuration(region.name)
+    except ShsError:
+        return None
+    if not sc.valid:
+        return None
+    centre = np.asarray(region.task.centre, dtype=float)
+    best = min(sc.samples, key=lambda smp: (float(np.linalg.norm(smp.target_position - centre)), smp.target_force))
+    b = (float(sc.x_s[0]), float(sc.x_s[1]))
+    off = np.array([b[0], b[1], 0.0])
+    return BracingReference(
+        name=f"{region.name} (TRSO)",
+        q_support=np.asarray(best.posture, dtype=float),
+        support_point_H=np.asarray(sc.support.contact_point, dtype=float) - off,
+        foot_midpoint_world=b,
+        k_star=np.asarray(sc.k_star, dtype=float),
+    )
+
+
+#: Which support configurations `support_reference` uses: "trso" (bundled TRSO solutions,
+#: falling back to the built-in design when a region has none) or "builtin".
+SUPPORT_SOURCE = {"value": "builtin"}
+
+
 def support_reference(region: TaskRegion, variant: str = "shs") -> BracingReference:
     """The support configuration of `region` ("shs") or the Generic one ("generic").
 
@@ -124,6 +158,10 @@ def support_reference(region: TaskRegion, variant: str = "shs") -> BracingRefere
     set-up is the region's); the Generic variant brings its own body/supporting-arm posture and
     contact point, expressed in that {H}.
     """
+    if variant == "shs" and SUPPORT_SOURCE["value"] == "trso":
+        ref = trso_reference(region)
+        if ref is not None:
+            return ref
     q_task, b_task = _designed(region_targets(region))
     if variant == "shs":
         q, b, sp = q_task, b_task, np.asarray(region.support.centre, dtype=float)
