@@ -9,8 +9,9 @@ Each 50 Hz tick::
 
 Both ONNX Runtime sessions are single-threaded (intra/inter-op 1, sequential) and run with
 IO binding on preallocated float32 buffers, so the hot path allocates nothing but
-Pinocchio's small temporaries and the returned `JointTargets`. At task activation (`reset`) {H} is latched from the IMU, a_{-1} = 0
-and the constant observation slices (k*, n_S, d_hat) are set.
+Pinocchio's small temporaries and the returned `JointTargets`. At task activation (`reset`)
+{H} is latched from the IMU, a_{-1} = 0 and the constant observation slices (k*, n_S, d_hat)
+are set.
 """
 
 from __future__ import annotations

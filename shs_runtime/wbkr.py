@@ -204,11 +204,11 @@ class Wbkr:
         """Pelvis-frame positions: pelvis, left sole, right sole, then the _R_ROLES."""
         self._out = np.zeros((len(_R_ROLES) + 1, 3))
         # [s, r_j...] = D @ P: s = pelvis - (left sole + right sole) / 2, r_j = p_j - pelvis.
-        n = len(_R_ROLES)
-        self._D = np.zeros((n + 1, n + 3))
+        n_r = len(_R_ROLES)
+        self._D = np.zeros((n_r + 1, n_r + 3))
         self._D[0, :3] = (1.0, -0.5, -0.5)
         self._D[1:, 0] = -1.0
-        self._D[1:, 3:] = np.eye(n)
+        self._D[1:, 3:] = np.eye(n_r)
         self._rot = np.zeros((len(_R_ROLES) + 1, 3))
         self._M = np.eye(3)
         imu = next((s for b in kin.desc.bodies for s in b.sites if s.name == "imu_in_pelvis"), None)
