@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, default_description, quat_to_matrix
 from shs_runtime.robot.pinocchio_model import RobotKinematics
+from shs_runtime.wbkr import Wbkr
 
 FloatArray = NDArray[np.float64]
 Side = Literal["left", "right"]
@@ -56,10 +57,6 @@ NXS = 14
 NQW = 7
 #: Local variables of one sample: [x_s (14), q_w (7), f_s,n (1)].
 NLOCAL = NXS + NQW + 1
-
-#: WBKR keypoint frames: pelvis, torso, shoulders, elbows, hands (palm sites).
-KSTAR_LAYOUT: tuple[str, ...] = ("s", "r_torso", "r_support_shoulder", "r_working_shoulder",
-                                 "r_support_elbow", "r_support_hand")
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -220,11 +217,8 @@ class SupportModel:
         self.f_feet = (fid("left_foot"), fid("right_foot"))
         self.f_wc = fid(f"{working_side}_hand_contact")
         self.f_sc = fid(f"{self.support_side}_hand_contact")
-        self.f_keypoints = tuple(fid(n) for n in (
-            "pelvis", "torso_link", f"{self.support_side}_shoulder_pitch_link",
-            f"{working_side}_shoulder_pitch_link", f"{self.support_side}_elbow_link",
-            f"{self.support_side}_palm"))
         self.mass = float(pin.computeTotalMass(self.model))
+        self._wbkr = Wbkr(kin, working_side)
         self.a_w = self.palm_axes[working_side]
         self.a_s = self.palm_axes[self.support_side]
         self._base_cache: tuple[bytes, FloatArray] | None = None
@@ -368,8 +362,9 @@ class SupportModel:
         return {nm: d.oMf[m.getFrameId(nm)].translation.copy() for nm in names}
 
     def k_star(self, x_s: FloatArray, q_w: FloatArray) -> FloatArray:
-        """The 18-D WBKR reference k* of a configuration (see `wbkr_k_star`)."""
-        return wbkr_k_star(self, self.pin_q(x_s, q_w))
+        """The 18-D WBKR reference k* (`shs_runtime.wbkr`, {H} from the configuration itself:
+        origin at the sole midpoint on the ground, pelvis yaw = 0 here) [m]."""
+        return self._wbkr.reference(self.pin_q(x_s, q_w))
 
     def hand_poses(self, q_pin: FloatArray) -> dict[str, tuple[FloatArray, FloatArray]]:
         """(contact point [m], palm normal) of both hands for a configuration."""
@@ -382,28 +377,6 @@ class SupportModel:
 
     def com(self, q_pin: FloatArray) -> FloatArray:
         return np.asarray(pin.centerOfMass(self.model, self.data, q_pin, False)).copy()
-
-
-def wbkr_k_star(model: SupportModel, q_pin: FloatArray) -> FloatArray:
-    """k* (18,) = [s, r_torso, r_s,shoulder, r_w,shoulder, r_s,elbow, r_s,hand] in {H} [m].
-
-    A private copy of the WBKR definition (Sec. III-C) until `shs_runtime.wbkr` exists:
-    {H} has its origin at the ground projection of the sole-site midpoint, the pelvis yaw,
-    zero roll and pitch; s = p_pelvis - p_foot, r_j = p_j - p_pelvis, all in {H}. Keypoint
-    frames: pelvis, torso_link, {side}_shoulder_pitch_link, {side}_elbow_link, {side}_palm.
-    """
-    m, d = model.model, model.data
-    pin.framesForwardKinematics(m, d, q_pin)
-    R_pel = d.oMf[model.f_keypoints[0]].rotation
-    yaw = np.arctan2(R_pel[1, 0], R_pel[0, 0])
-    c, s = np.cos(yaw), np.sin(yaw)
-    H_R_W = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    foot = 0.5 * (d.oMf[model.f_feet[0]].translation + d.oMf[model.f_feet[1]].translation)
-    origin = np.array([foot[0], foot[1], 0.0])
-    pts = [H_R_W @ (d.oMf[f].translation - origin) for f in model.f_keypoints]
-    p_foot_H = H_R_W @ (foot - origin)
-    out = [pts[0] - p_foot_H] + [p - pts[0] for p in pts[1:]]
-    return np.concatenate(out)
 
 
 def _skew(a: FloatArray) -> FloatArray:
