@@ -204,8 +204,10 @@ class TimingLimits:
     """K: this many controller overruns in a row -> soft stop."""
     loop_overrun_limit: int = 10
     """This many late PD ticks in a row (wall clock) -> soft stop."""
-    target_expiry_periods: float = 2.0
-    """Targets expire (-> damping) after this many control periods without a new one."""
+    target_expiry_periods: float = 2.5
+    """Targets expire (-> damping) after this many control periods without a new one (~2 policy
+    periods; 2.5 = 50 ms at 50 Hz, so an overrunning controller that still delivers within
+    30 ms is handled by the overrun count, and only a stalled or dead one expires)."""
 
     def validate(self, source: str) -> None:
         require(
@@ -259,6 +261,16 @@ class ReactionConfig:
 
     damping_kd: float = 5.0
     """kd of the damping reaction [Nm s/rad] (common G1 practice: 3..8)."""
+    release_duration_s: float = 6.0
+    """Soft stop from ACTIVE, when the fault is not the controller's own (overruns, expired or
+    rejected targets): the controller keeps running, first with the working-hand force command
+    ramping to zero (`release_ramp_s`), then without a task command (its contract: no task ->
+    let go and return to standing), until its targets are back near the hold pose, for at most
+    this long; then the runner blends to the hold. 0 disables it [s]."""
+    release_ramp_s: float = 1.0
+    """Release: the force command ramps to zero over this time [s]."""
+    release_tolerance: float = 0.2
+    """The release ends when every target is this close to the hold pose [rad]."""
     soft_stop_duration_s: float = 2.0
     """Soft stop: blend from the last command to the hold pose over this time [s]."""
     withdraw_duration_s: float = 1.0
@@ -270,7 +282,14 @@ class ReactionConfig:
 
     def validate(self, source: str) -> None:
         require(0 < self.damping_kd <= 20, "must be in (0, 20]", source=source, key="damping_kd", found=self.damping_kd)
-        for k in ("soft_stop_duration_s", "withdraw_duration_s", "derate_rate"):
+        require(
+            self.release_duration_s >= 0,
+            "must be >= 0",
+            source=source,
+            key="release_duration_s",
+            found=self.release_duration_s,
+        )
+        for k in ("soft_stop_duration_s", "withdraw_duration_s", "derate_rate", "release_ramp_s"):
             require(getattr(self, k) > 0, "must be > 0", source=source, key=k, found=getattr(self, k))
         require(
             self.braced_tolerance > 0, "must be > 0", source=source, key="braced_tolerance", found=self.braced_tolerance

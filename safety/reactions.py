@@ -36,19 +36,26 @@ class Gains:
 
 
 class SoftStop:
-    """Blend from the command at entry to the hold targets; working arm first when braced.
+    """Blend from the command at entry to the hold targets; when braced, unbrace in order.
 
-    Phase 1 (braced only, `withdraw_ticks`): the working arm's joints blend to the hold pose
-    while every other joint keeps the entry command (the supporting hand keeps bracing while
-    the working hand lets go). Phase 2 (`blend_ticks`): every other joint blends to the hold.
+    Not braced: every joint blends to the hold over `blend_ticks`. Braced (the supporting hand
+    leans on a surface), three phases, so the robot never loses its support before its centre
+    of mass is back over the feet:
+
+    1. `withdraw_ticks`: the working arm blends to the hold pose (the working hand lets go);
+       every other joint keeps the entry command (still leaning on the supporting hand);
+    2. `blend_ticks`: the legs and waist blend to the stand (the supporting arm keeps its
+       entry command, so the support unloads as the body comes back);
+    3. `withdraw_ticks`: the supporting arm blends to the hold pose.
 
     Args:
         start: the last command written before the soft stop.
         hold: the hold pose targets (pose, gains, feedforward) to end at.
         working: motor indices of the working arm.
-        braced: withdraw the working arm first.
-        withdraw_ticks: phase 1 length [PD ticks].
-        blend_ticks: phase 2 length [PD ticks].
+        supporting: motor indices of the supporting arm.
+        braced: unbrace in the three phases above.
+        withdraw_ticks: arm phase length [PD ticks].
+        blend_ticks: body phase length [PD ticks].
     """
 
     def __init__(
@@ -56,6 +63,7 @@ class SoftStop:
         start: JointCommand,
         hold: Gains,
         working: NDArray[np.intp],
+        supporting: NDArray[np.intp],
         *,
         braced: bool,
         withdraw_ticks: int,
@@ -66,26 +74,29 @@ class SoftStop:
         )
         self.hold = hold
         self.braced = braced
-        self.withdraw_ticks = withdraw_ticks if braced else 0
+        self.withdraw_ticks = withdraw_ticks
         self.blend_ticks = blend_ticks
-        self._arm = np.zeros(len(start.q), bool)
-        self._arm[working] = True
+        n = len(start.q)
+        self._group = np.zeros(n, np.intp)  # 0 working arm, 1 body, 2 supporting arm
+        self._group[:] = 1
+        self._group[working] = 0
+        self._group[supporting] = 2
 
     @property
     def total_ticks(self) -> int:
-        return self.withdraw_ticks + self.blend_ticks
+        return 2 * self.withdraw_ticks + self.blend_ticks if self.braced else self.blend_ticks
 
     def done(self, k: int) -> bool:
         return k >= self.total_ticks
 
     def at(self, k: int) -> Gains:
         """Targets `k` PD ticks after entry."""
-        if self.withdraw_ticks:
-            a_arm = smoothstep(k / self.withdraw_ticks)
-            a_rest = smoothstep((k - self.withdraw_ticks) / self.blend_ticks)
+        if self.braced:
+            w, b = self.withdraw_ticks, self.blend_ticks
+            a = np.array([smoothstep(k / w), smoothstep((k - w) / b), smoothstep((k - w - b) / w)])
         else:
-            a_arm = a_rest = smoothstep(k / self.blend_ticks)
-        alpha = np.where(self._arm, a_arm, a_rest)
+            a = np.full(3, smoothstep(k / self.blend_ticks))
+        alpha = a[self._group]
         s, h = self.start, self.hold
         return Gains(
             q=s.q + alpha * (h.q - s.q),

@@ -193,6 +193,8 @@ class Supervisor:
         self._levels: dict[str, Level] = {w.name: Level.OK for w in self.watchdogs}
         self.latched: Level = Level.OK
         self.latched_reason: str = ""
+        self.latched_source: str = ""
+        """The watchdog (or trip source) behind the latched level."""
         self.derate: float = 1.0
         """Lowest derate scale asked for since the last reset (1 = no derate)."""
         self.trips = 0
@@ -240,6 +242,7 @@ class Supervisor:
             if v.level >= Level.SOFT_STOP:
                 self.trips += 1
             self.latched = v.level
+            self.latched_source = source
             self.latched_reason = f"{source}: {v.reason}"
         if v.level is Level.DERATE and v.derate < self.derate:
             self.derate = max(v.derate, 0.0)
@@ -267,6 +270,7 @@ class Supervisor:
         self._levels = dict.fromkeys(self._levels, Level.OK)
         self.latched = Level.OK
         self.latched_reason = ""
+        self.latched_source = ""
         self.derate = 1.0
         self.resets += 1
         event = Event(tick, "operator", Level.OK, Level.OK, "reset", {}, REACTION[Level.OK])

@@ -25,6 +25,9 @@ from dataclasses import dataclass
 from hal.types import RobotState
 from policies.controller import Controller, JointTargets, TaskCommand
 
+_clock = time.perf_counter
+"""Wall clock of the step durations (a module attribute so tests can substitute a fake one)."""
+
 
 @dataclass(frozen=True, slots=True)
 class StepResult:
@@ -38,6 +41,8 @@ class StepResult:
     submitted_tick: int
     ready_tick: int
     """First PD tick at which the result may be used."""
+    overrun_counted: bool = False
+    """The runner already counted this step as an overrun while it was in flight."""
 
 
 class ControllerExecutor:
@@ -118,7 +123,7 @@ class ControllerExecutor:
                 return None
             self._done = None
             self._in_flight = False
-        return StepResult(targets, error, duration, submitted, ready)
+        return StepResult(targets, error, duration, submitted, ready, self.overrun_counted)
 
     def _work(self) -> None:
         while True:
@@ -131,14 +136,14 @@ class ControllerExecutor:
                 self._job = None
             assert job is not None
             state, command, tick = job
-            t0 = time.perf_counter()
+            t0 = _clock()
             targets: JointTargets | None = None
             error: Exception | None = None
             try:
                 targets = self.controller.step(state, command)
             except Exception as exc:  # reported to the loop as a controller fault
                 error = exc
-            duration = time.perf_counter() - t0
+            duration = _clock() - t0
             with self._cv:
                 self._done = (targets, error, duration, tick)
                 self._cv.notify_all()

@@ -112,6 +112,10 @@ class RunnerConfig:
     """Wall clock: the longest the submitting tick waits for the controller [s]."""
     lockstep_stall_s: float = 1.0
     """Lockstep: wall time after which a controller step counts as stalled [s]."""
+    lockstep_overruns: bool = True
+    """Lockstep: a controller step slower than the budget is late by its duration in simulated
+    time and counts as an overrun, as on the robot. False ignores wall time in lockstep (runs
+    stay bit-for-bit reproducible on an overloaded machine; stalls are still detected)."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def validate(self, source: str) -> None:
@@ -208,6 +212,8 @@ class RunSummary:
 
 
 _PASSIVE = JointCommand.passive()
+_CONTROLLER_FAULTS = frozenset({"timing", "targets", "command", "controller"})
+"""Fault sources that mean the controller itself can not be trusted to release the push."""
 
 
 class Runner:
@@ -258,9 +264,17 @@ class Runner:
         rc = cfg.safety.reactions
         self.derate = DerateFilter(rc.derate_rate, cfg.pd_period)
         self._derate_min = 1.0
-        self._budget_ticks = max(1, math.ceil(cfg.safety.timing.controller_budget_s / cfg.pd_period - 1e-9))
+        budget = cfg.safety.timing.controller_budget_s
+        self._overrun_budget = budget if cfg.lockstep_overruns or not self._lockstep else math.inf
+        """Controller steps longer than this [s] are overruns (inf: never, lockstep without timing)."""
+        self._budget_ticks = (
+            max(1, math.ceil(budget / cfg.pd_period - 1e-9)) if math.isfinite(self._overrun_budget) else 1 << 62
+        )
         self._executor: ControllerExecutor | None = None
         self._soft_stop: SoftStop | None = None
+        self._soft_since = 0
+        self._release_ticks = 0
+        self._active_since_soft_stop = False
         self.mode = Mode.PASSIVE
         self._stop = threading.Event()
         self._signal: int | None = None
@@ -319,7 +333,7 @@ class Runner:
                     self.controller,
                     lockstep=self._lockstep,
                     pd_period=cfg.pd_period,
-                    budget_s=cfg.safety.timing.controller_budget_s,
+                    budget_s=self._overrun_budget,
                     wall_wait_s=cfg.controller_wait_s,
                     lockstep_stall_s=cfg.lockstep_stall_s,
                 )
@@ -440,6 +454,7 @@ class Runner:
 
     def _enter(self, mode: Mode, state: RobotState) -> None:
         loop = self.loop
+        self._active_since_soft_stop = self.mode is Mode.ACTIVE
         self.mode = mode
         self._mode_since = self.tick
         loop.controller_active = mode is Mode.ACTIVE
@@ -457,7 +472,17 @@ class Runner:
             loop.target_age_ticks = 0
             loop.overruns_in_row = 0
         elif mode is Mode.SOFT_STOP:
-            self._soft_stop = self._plan_soft_stop(state)
+            # Let a healthy controller release the push first (force command -> 0), then blend.
+            rc = self.config.safety.reactions
+            healthy = self.supervisor.latched_source not in _CONTROLLER_FAULTS
+            self._release_ticks = round(rc.release_duration_s / self.config.pd_period) if healthy else 0
+            from_active = self._active_since_soft_stop
+            if from_active and self._release_ticks > 0:
+                self._soft_stop = None
+                loop.controller_active = True
+            else:
+                self._soft_stop = self._plan_soft_stop(state)
+                self._soft_since = self.tick
 
     def _plan_soft_stop(self, state: RobotState) -> SoftStop:
         rc = self.config.safety.reactions
@@ -473,6 +498,7 @@ class Runner:
             start,
             Gains(q=hold.q, kp=hold.kp, kd=hold.kd, tau_ff=hold.tau_ff),
             self._working,
+            self._supporting,
             braced=braced,
             withdraw_ticks=max(1, round(rc.withdraw_duration_s / dt)),
             blend_ticks=max(1, round(rc.soft_stop_duration_s / dt)),
@@ -533,8 +559,11 @@ class Runner:
         if self.mode is Mode.RAMP and elapsed >= cfg.ramp_duration:
             self._enter(Mode.HOLD, state)
         elif self.mode is Mode.SOFT_STOP:
-            assert self._soft_stop is not None
-            if self._soft_stop.done(self.tick - self._mode_since):
+            if self._soft_stop is None and (self.tick - self._mode_since >= self._release_ticks or self._released()):
+                self._soft_stop = self._plan_soft_stop(state)  # released: blend from here
+                self._soft_since = self.tick
+                self.loop.controller_active = False
+            if self._soft_stop is not None and self._soft_stop.done(self.tick - self._soft_since):
                 self._enter(Mode.HOLD, state)
         if (
             self.mode is Mode.HOLD
@@ -562,9 +591,18 @@ class Runner:
                     q=q_d, kp=self._targets.kp, kd=self._targets.kd, tau_ff=self._targets.tau_ff
                 )
             targets = self._targets
+        elif self.mode is Mode.SOFT_STOP and self._soft_stop is None:
+            # Release: the controller runs on, its force command ramping to zero, then without
+            # a task (it lets go and stands up).
+            k = (self.tick - self._mode_since) * cfg.pd_period / cfg.safety.reactions.release_ramp_s
+            active = self._active_targets(state, control_tick, scale * (1.0 - smoothstep(k)), task=k < 1.0)
+            if active is None:
+                self._enter(Mode.DAMPING, state)
+                return self.pd.damping(state), control_tick
+            targets = active
         elif self.mode is Mode.SOFT_STOP:
             assert self._soft_stop is not None
-            g = self._soft_stop.at(self.tick - self._mode_since)
+            g = self._soft_stop.at(self.tick - self._soft_since)
             targets = JointTargets(q=g.q, kp=g.kp, kd=g.kd, tau_ff=g.tau_ff)
             self._targets = targets
         elif self.mode is Mode.ACTIVE:
@@ -584,23 +622,34 @@ class Runner:
             self.loop.targets_rejected = True
         return cmd, control_tick
 
-    def _task_command(self, scale: float) -> TaskCommand | None:
-        command = self.task(self.tick * self.config.pd_period) if self.task else None
+    def _released(self) -> bool:
+        """The releasing controller has let go (force ramped out) and its targets are back near
+        the hold pose."""
+        rc = self.config.safety.reactions
+        if (self.tick - self._mode_since) * self.config.pd_period < rc.release_ramp_s:
+            return False
+        t = self._targets
+        return t is not None and float(np.abs(t.q - self.hold.pose).max()) < rc.release_tolerance
+
+    def _task_command(self, scale: float, task: bool = True) -> TaskCommand | None:
+        command = self.task(self.tick * self.config.pd_period) if self.task and task else None
         if command is not None and scale < 1.0:
             command = dataclasses.replace(command, force=command.force * scale)
         return command
 
-    def _active_targets(self, state: RobotState, control_tick: bool, scale: float) -> JointTargets | None:
+    def _active_targets(
+        self, state: RobotState, control_tick: bool, scale: float, task: bool = True
+    ) -> JointTargets | None:
         """The ACTIVE controller's latest targets (derated); None when the controller failed."""
         loop = self.loop
         ex = self._executor
-        budget = self.config.safety.timing.controller_budget_s
+        budget = self._overrun_budget
         new: JointTargets | None = None
         if ex is None:
             if control_tick:
                 t0 = time.perf_counter()
                 try:
-                    new = self.controller.step(state, self._task_command(scale))
+                    new = self.controller.step(state, self._task_command(scale, task))
                 except Exception as exc:  # a failing controller is a fault, not a crash
                     self.supervisor.trip(self.tick, "controller", Level.DAMP, f"{type(exc).__name__}: {exc}")
                     return None
@@ -609,23 +658,26 @@ class Runner:
                 loop.last_step_s = d
                 loop.overruns_in_row = loop.overruns_in_row + 1 if d > budget else 0
         else:
+            # A late result first (it frees the worker), then this tick's step, if due.
+            results = [ex.poll(self.tick)]
             if control_tick and not ex.busy:
-                ex.submit(state, self._task_command(scale), self.tick)
-            res = ex.poll(self.tick)
-            if res is not None:
+                ex.submit(state, self._task_command(scale, task), self.tick)
+                results.append(ex.poll(self.tick))
+            for res in results:
+                if res is None:
+                    continue
                 self.control_stats.add(res.duration_s)
                 loop.last_step_s = res.duration_s
                 if res.error is not None:
                     e = res.error
                     self.supervisor.trip(self.tick, "controller", Level.DAMP, f"{type(e).__name__}: {e}")
                     return None
-                if res.duration_s > budget:
-                    if not ex.overrun_counted:
-                        loop.overruns_in_row += 1
-                else:
+                if res.duration_s <= budget:
                     loop.overruns_in_row = 0
+                elif not res.overrun_counted:
+                    loop.overruns_in_row += 1
                 new = res.targets
-            elif ex.busy and not ex.overrun_counted and self.tick - ex.submitted_tick >= self._budget_ticks:
+            if ex.busy and not ex.overrun_counted and self.tick - ex.submitted_tick >= self._budget_ticks:
                 ex.overrun_counted = True
                 loop.overruns_in_row += 1
         if new is not None:
