@@ -39,14 +39,22 @@ class OptimiseArgs:
 def _summary(cfg: Any, out: Path) -> dict[str, Any]:
     dg = [s.diagnostics for s in cfg.samples]
     return {
-        "status": cfg.status, "valid": cfg.valid,
+        "status": cfg.status,
+        "valid": cfg.valid,
         "violations": [{"term": v.term, "samples": list(v.samples), "message": v.message} for v in cfg.violations],
-        "region": cfg.region_name, "region_file": cfg.region_file, "region_sha256": cfg.region_sha256,
+        "region": cfg.region_name,
+        "region_file": cfg.region_file,
+        "region_sha256": cfg.region_sha256,
         "out": str(out),
-        "solver": {"message": cfg.solver.message, "exit_mode": cfg.solver.exit_mode,
-                   "iterations": cfg.solver.iterations, "warm_start_iterations": cfg.solver.warm_start_iterations,
-                   "evaluations": cfg.solver.evaluations, "time_s": cfg.solver.time_s,
-                   "objective": cfg.solver.objective},
+        "solver": {
+            "message": cfg.solver.message,
+            "exit_mode": cfg.solver.exit_mode,
+            "iterations": cfg.solver.iterations,
+            "warm_start_iterations": cfg.solver.warm_start_iterations,
+            "evaluations": cfg.solver.evaluations,
+            "time_s": cfg.solver.time_s,
+            "objective": cfg.solver.objective,
+        },
         "x_s": [float(v) for v in cfg.x_s],
         "k_star": [float(v) for v in cfg.k_star],
         "max_hand_position_error_m": max(d.hand_position_error for d in dg),
@@ -80,8 +88,11 @@ def cmd_optimise(a: OptimiseArgs) -> int:
         print(f"shs-trso: {verdict} {a.out}")
     if not cfg.valid:
         if not a.json:
-            print("shs-trso: solve failed: " + "; ".join(f"{v.term} (samples {list(v.samples)}): {v.message}"
-                                                       for v in cfg.violations), file=sys.stderr)
+            print(
+                "shs-trso: solve failed: "
+                + "; ".join(f"{v.term} (samples {list(v.samples)}): {v.message}" for v in cfg.violations),
+                file=sys.stderr,
+            )
         return EXIT_FAILED
     return EXIT_OK
 
@@ -93,21 +104,32 @@ def cmd_generic(directory: Path, out: Path, as_json: bool) -> int:
     for s in skipped:
         print(f"shs-trso: skipped {s}", file=sys.stderr)
     if len(configs) < 2:
-        print(f"shs-trso: {directory}: need at least 2 valid support configurations, found {len(configs)}",
-              file=sys.stderr)
+        print(
+            f"shs-trso: {directory}: need at least 2 valid support configurations, found {len(configs)}",
+            file=sys.stderr,
+        )
         return EXIT_INPUT
     gen = compute_generic(configs, names)
     out.parent.mkdir(parents=True, exist_ok=True)
     gen.save(out)
-    summary = {"out": str(out), "size": gen.size, "medoid": gen.medoid, "k_star": [float(v) for v in gen.k_star],
-               "d_med_min": float(gen.distances.min()), "d_med_median": float(np.median(gen.distances)),
-               "d_med_max": float(gen.distances.max()), "skipped": skipped}
+    summary = {
+        "out": str(out),
+        "size": gen.size,
+        "medoid": gen.medoid,
+        "k_star": [float(v) for v in gen.k_star],
+        "d_med_min": float(gen.distances.min()),
+        "d_med_median": float(np.median(gen.distances)),
+        "d_med_max": float(gen.distances.max()),
+        "skipped": skipped,
+    }
     if as_json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"shs-trso: Generic reference of {gen.size} configurations: medoid {gen.medoid}; d_med "
-              f"min/median/max {summary['d_med_min']:.3f}/{summary['d_med_median']:.3f}/{summary['d_med_max']:.3f} m; "
-              f"wrote {out}")
+        print(
+            f"shs-trso: Generic reference of {gen.size} configurations: medoid {gen.medoid}; d_med "
+            f"min/median/max {summary['d_med_min']:.3f}/{summary['d_med_median']:.3f}/{summary['d_med_max']:.3f} m; "
+            f"wrote {out}"
+        )
     return EXIT_OK
 
 
@@ -131,8 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--out", type=Path, required=True, help="support-configuration YAML to write")
     o.add_argument("--settings", type=Path, help="optimiser settings YAML (TrsoSettings; default: built-in)")
     o.add_argument("--json", action="store_true", help="print a JSON summary instead of the table")
-    o.add_argument("--gradients", choices=("analytic", "finite-difference"), default="analytic",
-                   help="derivatives (finite-difference: the slow baseline)")
+    o.add_argument(
+        "--gradients",
+        choices=("analytic", "finite-difference"),
+        default="analytic",
+        help="derivatives (finite-difference: the slow baseline)",
+    )
     g = sub.add_parser("generic", help="Generic medoid reference of a directory of configurations")
     g.add_argument("directory", type=Path)
     g.add_argument("--out", type=Path, required=True)
@@ -148,8 +174,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "optimise":
-            return cmd_optimise(OptimiseArgs(region=args.region, out=args.out, settings=args.settings,
-                                             json=args.json, gradients=args.gradients))
+            return cmd_optimise(
+                OptimiseArgs(
+                    region=args.region, out=args.out, settings=args.settings, json=args.json, gradients=args.gradients
+                )
+            )
         if args.command == "generic":
             return cmd_generic(args.directory, args.out, args.json)
         return cmd_show(args.config, args.png, args.region)

@@ -52,6 +52,10 @@ def medoid_index(K: FloatArray) -> int:
     return int(np.argmin(np.linalg.norm(Z, axis=1)))
 
 
+def _list(a: FloatArray) -> list[float]:
+    return [float(v) for v in np.asarray(a).ravel()]
+
+
 def d_med(k: FloatArray, k_med: FloatArray) -> float:
     """d_med = ||k - k_med||_2 [m]."""
     return float(np.linalg.norm(np.asarray(k, dtype=float) - np.asarray(k_med, dtype=float)))
@@ -94,19 +98,24 @@ class GenericReference:
         return float(100.0 * np.mean(self.distances < d))
 
     def to_dict(self) -> dict[str, Any]:
-        l = lambda a: [float(v) for v in np.asarray(a).ravel()]  # noqa: E731
         return {
             "format": GENERIC_FORMAT,
             "medoid": self.medoid,
             "size": self.size,
-            "k_star": l(self.k_star),
+            "k_star": _list(self.k_star),
             "k_star_names": list(K_STAR_NAMES),
-            "normalisation": {"mean": l(self.mean), "std": l(self.std)},
-            "configuration": {"x_s": l(self.x_s), "posture": l(self.posture),
-                              "support_point_H": l(self.support_point_H)},
+            "normalisation": {"mean": _list(self.mean), "std": _list(self.std)},
+            "configuration": {
+                "x_s": _list(self.x_s),
+                "posture": _list(self.posture),
+                "support_point_H": _list(self.support_point_H),
+            },
             "d_med": {n: float(d) for n, d in zip(self.names, self.distances, strict=True)},
-            "d_med_summary": {"min": float(self.distances.min()), "median": float(np.median(self.distances)),
-                              "max": float(self.distances.max())},
+            "d_med_summary": {
+                "min": float(self.distances.min()),
+                "median": float(np.median(self.distances)),
+                "max": float(self.distances.max()),
+            },
         }
 
     def save(self, path: str | Path) -> None:
@@ -123,14 +132,20 @@ class GenericReference:
         except yaml.YAMLError as exc:
             raise ConfigError(f"invalid YAML: {exc}", source=src) from exc
         if not isinstance(data, dict) or data.get("format") != GENERIC_FORMAT:
-            raise ConfigError("not a Generic reference file", source=src, key="format", expected=GENERIC_FORMAT,
-                              found=data.get("format") if isinstance(data, dict) else type(data).__name__)
+            raise ConfigError(
+                "not a Generic reference file",
+                source=src,
+                key="format",
+                expected=GENERIC_FORMAT,
+                found=data.get("format") if isinstance(data, dict) else type(data).__name__,
+            )
 
         def vec(d: dict[str, Any], key: str, n: int, where: str) -> FloatArray:
             a = np.asarray(d.get(key, []), dtype=float)
             if a.shape != (n,) or not np.all(np.isfinite(a)):
-                raise ConfigError("bad vector", source=src, key=f"{where}{key}", expected=f"{n} finite numbers",
-                                  found=d.get(key))
+                raise ConfigError(
+                    "bad vector", source=src, key=f"{where}{key}", expected=f"{n} finite numbers", found=d.get(key)
+                )
             return a
 
         try:
@@ -138,10 +153,14 @@ class GenericReference:
         except KeyError as exc:
             raise ConfigError("missing required key", source=src, key=str(exc.args[0])) from None
         return cls(
-            k_star=vec(data, "k_star", 18, ""), medoid=str(data.get("medoid", "")),
-            mean=vec(norm, "mean", 18, "normalisation."), std=vec(norm, "std", 18, "normalisation."),
-            names=tuple(str(k) for k in dm), distances=np.array([float(v) for v in dm.values()]),
-            posture=vec(conf, "posture", 29, "configuration."), x_s=vec(conf, "x_s", 14, "configuration."),
+            k_star=vec(data, "k_star", 18, ""),
+            medoid=str(data.get("medoid", "")),
+            mean=vec(norm, "mean", 18, "normalisation."),
+            std=vec(norm, "std", 18, "normalisation."),
+            names=tuple(str(k) for k in dm),
+            distances=np.array([float(v) for v in dm.values()]),
+            posture=vec(conf, "posture", 29, "configuration."),
+            x_s=vec(conf, "x_s", 14, "configuration."),
             support_point_H=vec(conf, "support_point_H", 3, "configuration."),
         )
 
@@ -159,9 +178,15 @@ def compute_generic(configs: Sequence[SupportConfiguration], names: Sequence[str
     _, mean, std = normalise(K)
     med = configs[i]
     return GenericReference(
-        k_star=K[i].copy(), medoid=str(names[i]), mean=mean, std=std, names=tuple(str(n) for n in names),
-        distances=np.linalg.norm(K - K[i], axis=1), posture=med.reference_sample().posture.copy(),
-        x_s=med.x_s.copy(), support_point_H=med.support.contact_point - med.foot_midpoint,
+        k_star=K[i].copy(),
+        medoid=str(names[i]),
+        mean=mean,
+        std=std,
+        names=tuple(str(n) for n in names),
+        distances=np.linalg.norm(K - K[i], axis=1),
+        posture=med.reference_sample().posture.copy(),
+        x_s=med.x_s.copy(),
+        support_point_H=med.support.contact_point - med.foot_midpoint,
     )
 
 

@@ -51,8 +51,9 @@ def _normal_equations(ev: Evaluation) -> tuple[FloatArray, FloatArray, FloatArra
     return H_ss, H_sx, H_xx, g_s, g_x
 
 
-def _solve_block_arrow(H_ss: FloatArray, H_sx: FloatArray, H_xx: FloatArray, g_s: FloatArray,
-                       g_x: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _solve_block_arrow(
+    H_ss: FloatArray, H_sx: FloatArray, H_xx: FloatArray, g_s: FloatArray, g_x: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Solve [[H_ss, B], [B^T, C]] [d_s; d_x] = -[g_s; g_x] with C block-diagonal."""
     C_inv = np.linalg.inv(H_xx)  # (N, 8, 8)
     BC = H_sx @ C_inv  # (N, 14, 8)
@@ -63,8 +64,7 @@ def _solve_block_arrow(H_ss: FloatArray, H_sx: FloatArray, H_xx: FloatArray, g_s
     return d_s, d_x
 
 
-def levenberg_marquardt(problem: TrsoProblem, x0: FloatArray, *, max_iter: int = 80,
-                        rtol: float = 1e-5) -> LmResult:
+def levenberg_marquardt(problem: TrsoProblem, x0: FloatArray, *, max_iter: int = 80, rtol: float = 1e-5) -> LmResult:
     """Minimise the TRSO objective from `x0` inside the box (physical units).
 
     Args:
@@ -107,11 +107,14 @@ def levenberg_marquardt(problem: TrsoProblem, x0: FloatArray, *, max_iter: int =
             gx[rows, cols] = 0.0
             d_s, d_x = _solve_block_arrow(Hs, Bx, Hx, gs, gx)
             x_new = np.clip(x + np.r_[d_s, d_x.ravel()], lo, hi)
-            ev_new = problem.evaluate(x_new)
+            # trial points are evaluated with Jacobians only when those are cheap (analytic)
+            ev_new = problem.evaluate(x_new, jacobians=problem.cheap_jacobians)
             n_eval += 1
             f_new = ev_new.total
             if np.isfinite(f_new) and f_new < f:
                 accepted = True
+                if not problem.cheap_jacobians:
+                    ev_new = problem.evaluate(x_new)
                 break
             lam *= 4.0
         if not accepted:

@@ -50,8 +50,20 @@ Side = Literal["left", "right"]
 
 #: Names of the 14 support-configuration variables, in x_s order.
 XS_NAMES: tuple[str, ...] = (
-    "b_x", "b_y", "q_ankle", "q_pelvis", "q_waist_yaw", "q_waist_roll", "q_waist_pitch",
-    "q_s0", "q_s1", "q_s2", "q_s3", "q_s4", "q_s5", "q_s6",
+    "b_x",
+    "b_y",
+    "q_ankle",
+    "q_pelvis",
+    "q_waist_yaw",
+    "q_waist_roll",
+    "q_waist_pitch",
+    "q_s0",
+    "q_s1",
+    "q_s2",
+    "q_s3",
+    "q_s4",
+    "q_s5",
+    "q_s6",
 )
 NXS = 14
 NQW = 7
@@ -85,7 +97,7 @@ def palm_axes(desc: RobotDescription, palm_axis: tuple[float, float, float] | No
     """Palm-normal axis per hand: `push_axis` by default, else `palm_axis` for the right hand
     and its mirror image (x, -y, z) for the left."""
     if palm_axis is None:
-        return {side: push_axis(desc, side) for side in ("left", "right")}  # type: ignore[arg-type]
+        return {side: push_axis(desc, side) for side in ("left", "right")}
     a = np.asarray(palm_axis, dtype=float) / np.linalg.norm(palm_axis)
     return {"right": a, "left": a * np.array([1.0, -1.0, 1.0])}
 
@@ -190,12 +202,20 @@ class SupportModel:
         kin = RobotKinematics.build(self.desc)
         self.contact_offset: dict[str, FloatArray] = {}
         for side in ("left", "right"):
-            off = hand_contact_offset(self.desc, side, self.palm_axes[side])  # type: ignore[arg-type]
+            off = hand_contact_offset(self.desc, side, self.palm_axes[side])
             self.contact_offset[side] = off
             pid = kin.model.getFrameId(f"{side}_palm")
             pf = kin.model.frames[pid]
-            kin.model.addFrame(pin.Frame(f"{side}_hand_contact", pf.parentJoint, pid,
-                                         pf.placement * pin.SE3(np.eye(3), off), pin.FrameType.OP_FRAME), False)
+            kin.model.addFrame(
+                pin.Frame(
+                    f"{side}_hand_contact",
+                    pf.parentJoint,
+                    pid,
+                    pf.placement * pin.SE3(np.eye(3), off),
+                    pin.FrameType.OP_FRAME,
+                ),
+                False,
+            )
         kin.data = kin.model.createData()
         self.kin = kin
         self.model, self.data = kin.model, kin.data
@@ -282,9 +302,15 @@ class SupportModel:
             pin.framesForwardKinematics(m, d, q)
             M = d.oMf[self.f_sc]
             z = np.zeros((3, NXS))
-            return SharedKinematics(q_pin=q, D=np.zeros((self.nv, NXS + NQW)), p_s=M.translation.copy(), J_ps=z,
-                                    n_s=M.rotation @ self.a_s, J_ns=z,
-                                    foot_mid=0.5 * sum(d.oMf[f].translation for f in self.f_feet))
+            return SharedKinematics(
+                q_pin=q,
+                D=np.zeros((self.nv, NXS + NQW)),
+                p_s=M.translation.copy(),
+                J_ps=z,
+                n_s=M.rotation @ self.a_s,
+                J_ns=z,
+                foot_mid=0.5 * sum(d.oMf[f].translation for f in self.f_feet),
+            )
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
         J_mid = 0.5 * sum(pin.getFrameJacobian(m, d, f, _LWA)[:3] for f in self.f_feet)
@@ -310,8 +336,9 @@ class SupportModel:
         J_ns = -_skew(n_s) @ J[3:] @ D[:, :NXS]
         return SharedKinematics(q_pin=q, D=D, p_s=p_s, J_ps=J_ps, n_s=n_s, J_ns=J_ns, foot_mid=foot_mid)
 
-    def samples(self, x_s: FloatArray, q_w: FloatArray, shared: SharedKinematics,
-                jacobians: bool = True) -> SampleKinematics:
+    def samples(
+        self, x_s: FloatArray, q_w: FloatArray, shared: SharedKinematics, jacobians: bool = True
+    ) -> SampleKinematics:
         """CoM and working-hand quantities for each row of `q_w` (N, 7).
 
         Without `jacobians` the Jacobian fields are zero-size (N, 3, 0) arrays.
@@ -354,11 +381,20 @@ class SupportModel:
         m, d = self.model, self.data
         q = self.pin_q(x_s, q_w)
         pin.framesForwardKinematics(m, d, q)
-        names = ("pelvis", "torso_link", f"{self.support_side}_shoulder_pitch_link",
-                 f"{self.working_side}_shoulder_pitch_link", f"{self.support_side}_elbow_link",
-                 f"{self.support_side}_palm", f"{self.working_side}_elbow_link", f"{self.working_side}_palm",
-                 "left_foot", "right_foot", f"{self.working_side}_hand_contact",
-                 f"{self.support_side}_hand_contact")
+        names = (
+            "pelvis",
+            "torso_link",
+            f"{self.support_side}_shoulder_pitch_link",
+            f"{self.working_side}_shoulder_pitch_link",
+            f"{self.support_side}_elbow_link",
+            f"{self.support_side}_palm",
+            f"{self.working_side}_elbow_link",
+            f"{self.working_side}_palm",
+            "left_foot",
+            "right_foot",
+            f"{self.working_side}_hand_contact",
+            f"{self.support_side}_hand_contact",
+        )
         return {nm: d.oMf[m.getFrameId(nm)].translation.copy() for nm in names}
 
     def k_star(self, x_s: FloatArray, q_w: FloatArray) -> FloatArray:

@@ -12,22 +12,33 @@ from shs_runtime.trso.support import SupportConfiguration
 FloatArray = NDArray[np.float64]
 
 #: Body frames drawn as the stick figure of the side view (chains from the feet up).
-_CHAINS: tuple[tuple[str, ...], ...] = tuple(
+_LEGS = tuple(
     (f"{s}_foot", f"{s}_ankle_roll_link", f"{s}_knee_link", f"{s}_hip_pitch_link", "pelvis") for s in ("left", "right")
-) + (("pelvis", "torso_link"),) + tuple(
-    ("torso_link", f"{s}_shoulder_pitch_link", f"{s}_elbow_link", f"{s}_wrist_roll_link", f"{s}_palm",
-     f"{s}_hand_contact") for s in ("left", "right"))
+)
+_ARMS = tuple(
+    (
+        "torso_link",
+        f"{s}_shoulder_pitch_link",
+        f"{s}_elbow_link",
+        f"{s}_wrist_roll_link",
+        f"{s}_palm",
+        f"{s}_hand_contact",
+    )
+    for s in ("left", "right")
+)
+_CHAINS: tuple[tuple[str, ...], ...] = (*_LEGS, ("pelvis", "torso_link"), *_ARMS)
 
 
 def diagnostics_table(cfg: SupportConfiguration) -> str:
     """Fixed-width table of the per-sample diagnostics, with a header and a summary."""
     lines = [
-        f"region {cfg.region_name} ({cfg.region_file}, sha256 {cfg.region_sha256[:12]}), working hand {cfg.working_side}",
+        f"region {cfg.region_name} ({cfg.region_file}, sha256 {cfg.region_sha256[:12]}), "
+        f"working hand {cfg.working_side}",
         f"status {cfg.status.upper()}  valid {cfg.valid}  solver: {cfg.solver.message} "
         f"(exit {cfg.solver.exit_mode}; {cfg.solver.warm_start_iterations} LM + {cfg.solver.iterations} SLSQP "
         f"iterations, {cfg.solver.time_s:.2f} s, objective {cfg.solver.objective:.3f})",
-        "x_s: b = ({:+.3f}, {:+.3f}) m, q_ankle {:+.3f}, q_pelvis {:+.3f}, q_waist ({:+.3f}, {:+.3f}, {:+.3f}) rad".format(
-            *cfg.x_s[:7]),
+        "x_s: b = ({:+.3f}, {:+.3f}) m, q_ankle {:+.3f}, q_pelvis {:+.3f}, "
+        "q_waist ({:+.3f}, {:+.3f}, {:+.3f}) rad".format(*cfg.x_s[:7]),
         f"supporting hand at {np.round(cfg.support.contact_point, 3).tolist()} m: "
         f"{cfg.support.plane_distance * 1e3:+.1f} mm off the plane, {cfg.support.region_margin * 1e3:.0f} mm inside "
         f"the admissible rectangle, palm angle {cfg.support.angle_error_deg:.1f} deg",
@@ -41,12 +52,14 @@ def diagnostics_table(cfg: SupportConfiguration) -> str:
             f"{s.index:3d} {s.target_position[1]:+7.3f} {s.target_position[2]:7.3f} {s.target_force:7.1f} "
             f"{s.support_normal_force:9.1f} {_tangential(s.support_normal_force, d.support_force):10.1f} "
             f"{d.hand_position_error * 1e3:10.2f} {d.hand_angle_error_deg:11.2f} {d.zmp_margin * 1e3:16.1f} "
-            f"{d.friction_ground:9.2f} {d.friction_support:9.2f}  {d.torque_utilisation:5.2f} ({d.torque_joint})")
+            f"{d.friction_ground:9.2f} {d.friction_support:9.2f}  {d.torque_utilisation:5.2f} ({d.torque_joint})"
+        )
     dg = [s.diagnostics for s in cfg.samples]
     lines += [
         "",
         f"max hand error {max(d.hand_position_error for d in dg) * 1e3:.2f} mm, max palm angle "
-        f"{max(d.hand_angle_error_deg for d in dg):.2f} deg, min ZMP margin {min(d.zmp_margin for d in dg) * 1e3:.1f} mm, "
+        f"{max(d.hand_angle_error_deg for d in dg):.2f} deg, "
+        f"min ZMP margin {min(d.zmp_margin for d in dg) * 1e3:.1f} mm, "
         f"max ground friction use {max(d.friction_ground for d in dg):.2f}, max torque use "
         f"{max(d.torque_utilisation for d in dg):.2f}",
         "k* = [" + ", ".join(f"{v:+.3f}" for v in cfg.k_star) + "] m",
@@ -99,12 +112,21 @@ def plot_configuration(cfg: SupportConfiguration, path: str | Path, region_file:
     ax = axes[0]
     if region is not None:
         r = region.foot_rectangle
-        _rect(ax, p0[0] + r[0, 0], p0[0] + r[0, 1], p0[1] + r[1, 0], p0[1] + r[1, 1], color="k", lw=1.5,
-              label="foot rectangle")
+        _rect(
+            ax,
+            p0[0] + r[0, 0],
+            p0[0] + r[0, 1],
+            p0[1] + r[1, 0],
+            p0[1] + r[1, 1],
+            color="k",
+            lw=1.5,
+            label="foot rectangle",
+        )
         for rect, c, lab in ((region.task, "tab:blue", "task region"), (region.support, "tab:green", "support region")):
             cs = rect.corners()
-            ax.plot([cs[:, 0].min(), cs[:, 0].max()], [cs[:, 1].min(), cs[:, 1].max()], color=c, lw=4, alpha=0.6,
-                    label=lab)
+            ax.plot(
+                [cs[:, 0].min(), cs[:, 0].max()], [cs[:, 1].min(), cs[:, 1].max()], color=c, lw=4, alpha=0.6, label=lab
+            )
     com = np.array([s.diagnostics.com for s in cfg.samples])
     zmp = np.array([s.diagnostics.zmp for s in cfg.samples])
     ax.scatter(com[:, 0], com[:, 1], c=forces, cmap=cmap, norm=norm, marker="o", s=25, label="CoM projection")
@@ -147,11 +169,15 @@ def plot_configuration(cfg: SupportConfiguration, path: str | Path, region_file:
     model.kin.forward(q)
     for chain in _CHAINS:
         pts = np.array([model.kin.frame_pose(n).translation for n in chain])
-        colour = "tab:green" if model.support_side in chain[-1] else ("tab:blue" if model.working_side in chain[-1] else "0.3")
+        colour = (
+            "tab:green"
+            if model.support_side in chain[-1]
+            else ("tab:blue" if model.working_side in chain[-1] else "0.3")
+        )
         ax.plot(pts[:, 0], pts[:, 2], "-o", color=colour, ms=3, lw=2)
-    c = ref.diagnostics.com
-    ax.plot(c[0], c[2], "o", color="tab:red", ms=8, label="CoM")
-    ax.plot([c[0], c[0]], [0, c[2]], ":", color="tab:red")
+    cm = ref.diagnostics.com
+    ax.plot(cm[0], cm[2], "o", color="tab:red", ms=8, label="CoM")
+    ax.plot([cm[0], cm[0]], [0, cm[2]], ":", color="tab:red")
     ax.plot(ref.diagnostics.zmp[0], 0.0, "x", color="tab:red", ms=10, mew=2, label="ZMP")
     if region is not None:
         r = region.foot_rectangle
@@ -161,7 +187,9 @@ def plot_configuration(cfg: SupportConfiguration, path: str | Path, region_file:
             ax.plot([cs[:, 0].mean()] * 2, [cs[:, 2].min(), cs[:, 2].max()], color=col, lw=5, alpha=0.5)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
-    ax.set_title(f"side view, sample {ref.index} (f* = {ref.target_force:.0f} N, fs,n = {ref.support_normal_force:.0f} N)")
+    ax.set_title(
+        f"side view, sample {ref.index} (f* = {ref.target_force:.0f} N, fs,n = {ref.support_normal_force:.0f} N)"
+    )
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")

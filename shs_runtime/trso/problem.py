@@ -40,9 +40,18 @@ _FN = NLOCAL - 1  # local index of f_s,n
 
 #: Objective terms, in the order they are reported.
 TERM_NAMES: tuple[str, ...] = (
-    "support_position", "support_orientation", "feet", "body", "support_arm",  # J_s
-    "work_position", "work_orientation",  # J_w,i
-    "wrench", "friction_ground", "friction_support", "zmp", "joint",  # balance + J_q,i
+    "support_position",
+    "support_orientation",
+    "feet",
+    "body",
+    "support_arm",  # J_s
+    "work_position",
+    "work_orientation",  # J_w,i
+    "wrench",
+    "friction_ground",
+    "friction_support",
+    "zmp",
+    "joint",  # balance + J_q,i
 )
 
 
@@ -82,12 +91,23 @@ class TrsoWeights:
     """lambda_q: working-arm joints from the nominal arm posture [1/rad^2]."""
 
     def check(self, source: str, prefix: str) -> None:
-        for name in TERM_NAMES[:7] + ("wrench", "friction", "support_friction_share", "zmp", "joint"):
+        for name in (*TERM_NAMES[:7], "wrench", "friction", "support_friction_share", "zmp", "joint"):
             v = getattr(self, name)
-            require(bool(np.isfinite(v)) and v >= 0, "weights must be finite and >= 0", source=source,
-                    key=f"{prefix}{name}", expected=">= 0", found=v)
-        require(all(np.isfinite(w) and w >= 0 for w in self.wrench_matrix), "weights must be >= 0",
-                source=source, key=f"{prefix}wrench_matrix", found=list(self.wrench_matrix))
+            require(
+                bool(np.isfinite(v)) and v >= 0,
+                "weights must be finite and >= 0",
+                source=source,
+                key=f"{prefix}{name}",
+                expected=">= 0",
+                found=v,
+            )
+        require(
+            all(np.isfinite(w) and w >= 0 for w in self.wrench_matrix),
+            "weights must be >= 0",
+            source=source,
+            key=f"{prefix}wrench_matrix",
+            found=list(self.wrench_matrix),
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -150,24 +170,34 @@ class TrsoSettings:
     """The warm start stops when a step lowers the objective by less than this fraction."""
     maxiter: int = 300
     """SLSQP iteration limit."""
-    ftol: float = 1e-5
-    """SLSQP precision goal on the objective, relative to its value at the SLSQP start."""
+    ftol: float = 1e-4
+    """SLSQP precision goal on the objective (absolute; 1 is the cost of a 1 cm working-hand
+    error at one sample)."""
     tolerances: Tolerances = field(default_factory=Tolerances)
 
     def validate(self, source: str) -> None:
         """Range checks with dotted keys."""
         if self.palm_axis is not None:
-            require(float(np.linalg.norm(self.palm_axis)) > 1e-6, "palm_axis must be non-zero", source=source,
-                    key="palm_axis", found=list(self.palm_axis))
+            require(
+                float(np.linalg.norm(self.palm_axis)) > 1e-6,
+                "palm_axis must be non-zero",
+                source=source,
+                key="palm_axis",
+                found=list(self.palm_axis),
+            )
         self.weights.check(source, "weights.")
         for key in ("zmp_margin", "support_margin", "joint_limit_margin"):
             v = getattr(self, key)
             require(0 <= v < 0.2, "margin out of range", source=source, key=key, expected="0 <= margin < 0.2", found=v)
         lo, hi = self.q_pelvis_bounds
-        require(lo < hi, "lower bound must be below upper bound", source=source, key="q_pelvis_bounds",
-                found=[lo, hi])
-        require(self.support_force_max > 0, "must be > 0", source=source, key="support_force_max",
-                found=self.support_force_max)
+        require(lo < hi, "lower bound must be below upper bound", source=source, key="q_pelvis_bounds", found=[lo, hi])
+        require(
+            self.support_force_max > 0,
+            "must be > 0",
+            source=source,
+            key="support_force_max",
+            found=self.support_force_max,
+        )
         require(self.force_scale > 0, "must be > 0", source=source, key="force_scale", found=self.force_scale)
         require(self.maxiter >= 1, "must be >= 1", source=source, key="maxiter", found=self.maxiter)
         require(self.lm_max_iter >= 0, "must be >= 0", source=source, key="lm_max_iter", found=self.lm_max_iter)
@@ -194,10 +224,21 @@ class Balance:
 
 #: Residual blocks: (term, length). Shared terms depend on x_s only; sample terms on (x_s, x_i).
 SHARED_BLOCKS: tuple[tuple[str, int], ...] = (
-    ("support_position", 5), ("support_orientation", 3), ("feet", 2), ("body", 5), ("support_arm", 7))
+    ("support_position", 5),
+    ("support_orientation", 3),
+    ("feet", 2),
+    ("body", 5),
+    ("support_arm", 7),
+)
 SAMPLE_BLOCKS: tuple[tuple[str, int], ...] = (
-    ("work_position", 3), ("work_orientation", 3), ("wrench", 6), ("friction_ground", 1),
-    ("friction_support", 2), ("zmp", 4), ("joint", 7))
+    ("work_position", 3),
+    ("work_orientation", 3),
+    ("wrench", 6),
+    ("friction_ground", 1),
+    ("friction_support", 2),
+    ("zmp", 4),
+    ("joint", 7),
+)
 M_SHARED = sum(k for _, k in SHARED_BLOCKS)
 M_SAMPLE = sum(k for _, k in SAMPLE_BLOCKS)
 
@@ -287,14 +328,21 @@ class Evaluation:
 class TrsoProblem:
     """The TRSO program for one region.
 
+    Attributes:
+        cheap_jacobians: Jacobians cost about as much as values (analytic); the warm start
+            then evaluates trial points with them.
+
     Args:
         region: task and support regions.
         settings: weights, margins, bounds.
         model: kinematics (built for the region's working side when None).
     """
 
-    def __init__(self, region: TaskRegion, settings: TrsoSettings | None = None,
-                 model: SupportModel | None = None) -> None:
+    cheap_jacobians = True
+
+    def __init__(
+        self, region: TaskRegion, settings: TrsoSettings | None = None, model: SupportModel | None = None
+    ) -> None:
         self.region = region
         self.settings = settings or TrsoSettings()
         s = self.settings
@@ -331,10 +379,22 @@ class TrsoProblem:
         m, s, feet = self.model, self.settings, self.region.spec.feet
         ql = m.q_lower + s.joint_limit_margin
         qu = m.q_upper - s.joint_limit_margin
-        lo_s = np.r_[feet.position_bounds_x[0], feet.position_bounds_y[0], ql[m.i_ankle[0]],
-                     s.q_pelvis_bounds[0], ql[m.i_waist], ql[m.i_support]]
-        hi_s = np.r_[feet.position_bounds_x[1], feet.position_bounds_y[1], qu[m.i_ankle[0]],
-                     s.q_pelvis_bounds[1], qu[m.i_waist], qu[m.i_support]]
+        lo_s = np.r_[
+            feet.position_bounds_x[0],
+            feet.position_bounds_y[0],
+            ql[m.i_ankle[0]],
+            s.q_pelvis_bounds[0],
+            ql[m.i_waist],
+            ql[m.i_support],
+        ]
+        hi_s = np.r_[
+            feet.position_bounds_x[1],
+            feet.position_bounds_y[1],
+            qu[m.i_ankle[0]],
+            s.q_pelvis_bounds[1],
+            qu[m.i_waist],
+            qu[m.i_support],
+        ]
         lo_i = np.r_[ql[m.i_working], 0.0]
         hi_i = np.r_[qu[m.i_working], s.support_force_max]
         return np.r_[lo_s, np.tile(lo_i, self.N)], np.r_[hi_s, np.tile(hi_i, self.N)]
@@ -351,8 +411,9 @@ class TrsoProblem:
     def nominal_x(self) -> FloatArray:
         """A neutral starting point (not a solution): nominal posture, 20 N support force."""
         x_s = np.r_[self.b_nominal, self.body_nominal, self.q_s_nominal]
-        return np.clip(self.pack(x_s, np.tile(self.q_w_nominal, (self.N, 1)), np.full(self.N, 20.0)),
-                       self.lower, self.upper)
+        return np.clip(
+            self.pack(x_s, np.tile(self.q_w_nominal, (self.N, 1)), np.full(self.N, 20.0)), self.lower, self.upper
+        )
 
     # -- evaluation -----------------------------------------------------------------------
     def evaluate(self, x: FloatArray, jacobians: bool = True) -> Evaluation:
@@ -367,7 +428,7 @@ class TrsoProblem:
         r_i = np.zeros((N, M_SAMPLE))
         J_s = np.zeros((M_SHARED, NXS)) if jac else None
         J_i = np.zeros((N, M_SAMPLE, L)) if jac else None
-        S, I = SHARED_SLICES, SAMPLE_SLICES
+        S, SI = SHARED_SLICES, SAMPLE_SLICES
 
         # ---- J_s: supporting hand on the support plane, inside the admissible rectangle ----
         sup = reg.support
@@ -396,13 +457,13 @@ class TrsoProblem:
 
         # ---- J_w,i and J_q,i ------------------------------------------------------------
         wp, wo, wq = np.sqrt(w.work_position), np.sqrt(w.work_orientation), np.sqrt(w.joint)
-        r_i[:, I["work_position"]] = wp * (sk.p_w - reg.positions)
-        r_i[:, I["work_orientation"]] = wo * (sk.n_w + reg.normals)
-        r_i[:, I["joint"]] = wq * (q_w - self.q_w_nominal)
+        r_i[:, SI["work_position"]] = wp * (sk.p_w - reg.positions)
+        r_i[:, SI["work_orientation"]] = wo * (sk.n_w + reg.normals)
+        r_i[:, SI["joint"]] = wq * (q_w - self.q_w_nominal)
         if J_i is not None:
-            J_i[:, I["work_position"], : NXS + NQW] = wp * sk.J_pw
-            J_i[:, I["work_orientation"], : NXS + NQW] = wo * sk.J_nw
-            J_i[:, I["joint"], NXS : NXS + NQW] = wq * np.eye(NQW)
+            J_i[:, SI["work_position"], : NXS + NQW] = wp * sk.J_pw
+            J_i[:, SI["work_orientation"], : NXS + NQW] = wo * sk.J_nw
+            J_i[:, SI["joint"], NXS : NXS + NQW] = wq * np.eye(NQW)
 
         # ---- quasi-static balance -------------------------------------------------------
         p0 = np.array([x_s[0], x_s[1], 0.0])
@@ -425,7 +486,7 @@ class TrsoProblem:
         tau = tau0 + np.cross(r, f_t)
         sqe = np.sqrt(w.wrench)
         eps = np.concatenate([F, tau], axis=1)
-        r_i[:, I["wrench"]] = sqe * self.we * eps
+        r_i[:, SI["wrench"]] = sqe * self.we * eps
         Nz = -F[:, 2]
         Nz_safe = np.maximum(Nz, 1e-3 * self.mg)
         zx, zy = tau[:, 1] / Nz_safe, -tau[:, 0] / Nz_safe
@@ -434,17 +495,17 @@ class TrsoProblem:
         zg = np.column_stack([rect[0, 0] + mz - zx, zx - rect[0, 1] + mz, rect[1, 0] + mz - zy, zy - rect[1, 1] + mz])
         zact = zg > 0
         sz = np.sqrt(w.zmp)
-        r_i[:, I["zmp"]] = sz * np.where(zact, zg, 0.0)
+        r_i[:, SI["zmp"]] = sz * np.where(zact, zg, 0.0)
         delta = 1e-3
         Fh = np.sqrt(F[:, 0] ** 2 + F[:, 1] ** 2 + delta**2)
         exc = Fh - self.mu_g * Nz
         gact = exc > 0
         sf = np.sqrt(w.friction) / self.mg
-        r_i[:, I["friction_ground"]][:, 0] = sf * np.where(gact, exc, 0.0)
+        r_i[:, SI["friction_ground"]][:, 0] = sf * np.where(gact, exc, 0.0)
         f_eps = 1.0
         den = self.mu_s * f_n + f_eps
         su = np.sqrt(w.friction * w.support_friction_share)
-        r_i[:, I["friction_support"]] = su * a_star / den[:, None]
+        r_i[:, SI["friction_support"]] = su * a_star / den[:, None]
 
         if J_i is not None:
             J_pw = _pad(sk.J_pw, L)
@@ -455,8 +516,12 @@ class TrsoProblem:
             J_r = J_ps - J_p0
             e_fn = np.zeros(L)
             e_fn[_FN] = 1.0
-            dtau0 = (-_skew(self.f_g) @ (J_c - J_p0) - _skew_batch(fw) @ (J_pw - J_p0)
-                     - _skew_batch(fsn) @ J_r + np.cross(r, nS)[None, :, None] * e_fn[None, None, :])
+            dtau0 = (
+                -_skew(self.f_g) @ (J_c - J_p0)
+                - _skew_batch(fw) @ (J_pw - J_p0)
+                - _skew_batch(fsn) @ J_r
+                + np.cross(r, nS)[None, :, None] * e_fn[None, None, :]
+            )
             rho = wtau0 + a_star @ A.T  # W tau at the least-squares solution
             K1 = np.stack([np.cross(T[:, j], wt * rho) for j in range(2)], axis=1)  # (N, 2, 3)
             K2 = (A.T * wt) @ _skew_batch(a_star @ T.T)  # (N, 2, 3)
@@ -466,26 +531,40 @@ class TrsoProblem:
                 ahat = a_star[clip] / safe_na[clip][:, None]
                 ratio = lim[clip] / safe_na[clip]
                 P = np.eye(2)[None] - ahat[:, :, None] * ahat[:, None, :]
-                da[clip] = (ratio[:, None, None] * (P @ da_star[clip])
-                            + self.mu_s * ahat[:, :, None] * e_fn[None, None, :])
+                da[clip] = (
+                    ratio[:, None, None] * (P @ da_star[clip]) + self.mu_s * ahat[:, :, None] * e_fn[None, None, :]
+                )
             df_t = T[None] @ da
             dF = nS[None, :, None] * e_fn[None, None, :] + df_t
             dtau = dtau0 + _skew(r)[None] @ df_t - _skew_batch(f_t) @ J_r
-            J_i[:, I["wrench"]] = sqe * self.we[None, :, None] * np.concatenate([dF, dtau], axis=1)
+            J_i[:, SI["wrench"]] = sqe * self.we[None, :, None] * np.concatenate([dF, dtau], axis=1)
             dzx = dtau[:, 1] / Nz_safe[:, None] + (tau[:, 1] / Nz_safe**2)[:, None] * dF[:, 2]
             dzy = -dtau[:, 0] / Nz_safe[:, None] - (tau[:, 0] / Nz_safe**2)[:, None] * dF[:, 2]
             dzg = np.stack([-dzx, dzx, -dzy, dzy], axis=1)
-            J_i[:, I["zmp"]] = sz * np.where(zact[:, :, None], dzg, 0.0)
+            J_i[:, SI["zmp"]] = sz * np.where(zact[:, :, None], dzg, 0.0)
             dFh = (F[:, 0, None] * dF[:, 0] + F[:, 1, None] * dF[:, 1]) / Fh[:, None]
             dexc = dFh + self.mu_g * dF[:, 2]
-            J_i[:, I["friction_ground"]] = sf * np.where(gact[:, None], dexc, 0.0)[:, None, :]
-            J_i[:, I["friction_support"]] = su * (da_star / den[:, None, None]
-                                                  - (a_star * self.mu_s / den[:, None] ** 2)[:, :, None] * e_fn[None, None, :])
+            J_i[:, SI["friction_ground"]] = sf * np.where(gact[:, None], dexc, 0.0)[:, None, :]
+            J_i[:, SI["friction_support"]] = su * (
+                da_star / den[:, None, None]
+                - (a_star * self.mu_s / den[:, None] ** 2)[:, :, None] * e_fn[None, None, :]
+            )
 
-        balance = Balance(F=F, tau=tau, f_support=fsn + f_t, f_tangential=f_t,
-                          zmp=np.column_stack([zx, zy]), ground_normal=Nz)
-        return Evaluation(r_s=r_s, r_i=r_i, J_s=J_s, J_i=J_i, balance=balance, com=sk.com, p_w=sk.p_w,
-                          n_w=sk.n_w, p_s=sh.p_s, n_s=sh.n_s)
+        balance = Balance(
+            F=F, tau=tau, f_support=fsn + f_t, f_tangential=f_t, zmp=np.column_stack([zx, zy]), ground_normal=Nz
+        )
+        return Evaluation(
+            r_s=r_s,
+            r_i=r_i,
+            J_s=J_s,
+            J_i=J_i,
+            balance=balance,
+            com=sk.com,
+            p_w=sk.p_w,
+            n_w=sk.n_w,
+            p_s=sh.p_s,
+            n_s=sh.n_s,
+        )
 
     def value(self, x: FloatArray) -> float:
         """Objective value only, without Jacobians (what a finite-difference gradient calls)."""
@@ -503,7 +582,7 @@ class TrsoProblem:
 
 
 def _pad(J: FloatArray, L: int) -> FloatArray:
-    out = np.zeros(J.shape[:-1] + (L,))
+    out = np.zeros((*J.shape[:-1], L))
     out[..., : J.shape[-1]] = J
     return out
 

@@ -62,10 +62,21 @@ class PlaneConfig:
     def check(self, source: str, prefix: str) -> None:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
         n = float(np.linalg.norm(self.normal))
-        require(np.isfinite(n) and n > 1e-6, "normal must be a non-zero vector", source=source,
-                key=f"{prefix}normal", expected="a non-zero 3-vector", found=list(self.normal))
-        require(all(np.isfinite(self.point)), "point must be finite", source=source, key=f"{prefix}point",
-                found=list(self.point))
+        require(
+            np.isfinite(n) and n > 1e-6,
+            "normal must be a non-zero vector",
+            source=source,
+            key=f"{prefix}normal",
+            expected="a non-zero 3-vector",
+            found=list(self.normal),
+        )
+        require(
+            all(np.isfinite(self.point)),
+            "point must be finite",
+            source=source,
+            key=f"{prefix}point",
+            found=list(self.point),
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,8 +94,14 @@ class RectangleConfig:
 
     def check(self, source: str, prefix: str) -> None:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
-        require(all(s > 0 and np.isfinite(s) for s in self.size), "sizes must be positive",
-                source=source, key=f"{prefix}size", expected="two positive lengths [m]", found=list(self.size))
+        require(
+            all(s > 0 and np.isfinite(s) for s in self.size),
+            "sizes must be positive",
+            source=source,
+            key=f"{prefix}size",
+            expected="two positive lengths [m]",
+            found=list(self.size),
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -100,12 +117,30 @@ class ForceLevels:
 
     def check(self, source: str, prefix: str) -> None:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
-        require(self.min >= 0, "forces are pushing magnitudes, must be >= 0", source=source,
-                key=f"{prefix}min", expected=">= 0 N", found=self.min)
-        require(self.max >= self.min, "max must be >= min", source=source, key=f"{prefix}max",
-                expected=f">= {self.min}", found=self.max)
-        require(1 <= self.count <= 100, "count out of range", source=source, key=f"{prefix}count",
-                expected="1..100", found=self.count)
+        require(
+            self.min >= 0,
+            "forces are pushing magnitudes, must be >= 0",
+            source=source,
+            key=f"{prefix}min",
+            expected=">= 0 N",
+            found=self.min,
+        )
+        require(
+            self.max >= self.min,
+            "max must be >= min",
+            source=source,
+            key=f"{prefix}max",
+            expected=f">= {self.min}",
+            found=self.max,
+        )
+        require(
+            1 <= self.count <= 100,
+            "count out of range",
+            source=source,
+            key=f"{prefix}count",
+            expected="1..100",
+            found=self.count,
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -121,8 +156,14 @@ class SampleConfig:
     def check(self, source: str, prefix: str) -> None:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
         self.forces.check(source, f"{prefix}forces.")
-        require(all(1 <= g <= 20 for g in self.grid), "grid counts out of range", source=source,
-                key=f"{prefix}grid", expected="two integers in 1..20", found=list(self.grid))
+        require(
+            all(1 <= g <= 20 for g in self.grid),
+            "grid counts out of range",
+            source=source,
+            key=f"{prefix}grid",
+            expected="two integers in 1..20",
+            found=list(self.grid),
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -138,8 +179,14 @@ class FrictionConfig:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
         for key in ("ground", "support_hand"):
             v = getattr(self, key)
-            require(0 < v <= 3, "friction coefficient out of range", source=source, key=f"{prefix}{key}",
-                    expected="0 < mu <= 3", found=v)
+            require(
+                0 < v <= 3,
+                "friction coefficient out of range",
+                source=source,
+                key=f"{prefix}{key}",
+                expected="0 < mu <= 3",
+                found=v,
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -163,17 +210,35 @@ class FeetConfig:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
         for key in ("rectangle_x", "rectangle_y", "position_bounds_x", "position_bounds_y"):
             lo, hi = getattr(self, key)
-            require(lo < hi, "lower bound must be below upper bound", source=source, key=f"{prefix}{key}",
-                    expected="[low, high] with low < high", found=[lo, hi])
+            require(
+                lo < hi,
+                "lower bound must be below upper bound",
+                source=source,
+                key=f"{prefix}{key}",
+                expected="[low, high] with low < high",
+                found=[lo, hi],
+            )
         for key in ("rectangle_x", "rectangle_y"):
             lo, hi = getattr(self, key)
-            require(lo < 0 < hi, "the rectangle must contain the foot midpoint", source=source,
-                    key=f"{prefix}{key}", expected="low < 0 < high", found=[lo, hi])
+            require(
+                lo < 0 < hi,
+                "the rectangle must contain the foot midpoint",
+                source=source,
+                key=f"{prefix}{key}",
+                expected="low < 0 < high",
+                found=[lo, hi],
+            )
         for i, key in enumerate(("position_bounds_x", "position_bounds_y")):
             lo, hi = getattr(self, key)
             v = self.nominal_position[i]
-            require(lo <= v <= hi, "nominal position outside its bounds", source=source,
-                    key=f"{prefix}nominal_position", expected=f"{key} = [{lo}, {hi}]", found=list(self.nominal_position))
+            require(
+                lo <= v <= hi,
+                "nominal position outside its bounds",
+                source=source,
+                key=f"{prefix}nominal_position",
+                expected=f"{key} = [{lo}, {hi}]",
+                found=list(self.nominal_position),
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -197,8 +262,14 @@ class RegionFile:
 
     def validate(self, source: str) -> None:
         """Check every value and the geometry; errors name the dotted key."""
-        require(self.format == REGION_FORMAT, "unsupported region file format", source=source,
-                key="format", expected=REGION_FORMAT, found=self.format)
+        require(
+            self.format == REGION_FORMAT,
+            "unsupported region file format",
+            source=source,
+            key="format",
+            expected=REGION_FORMAT,
+            found=self.format,
+        )
         require(bool(self.name.strip()), "name must not be empty", source=source, key="name")
         self.task_surface.check(source, "task_surface.")
         self.support_surface.check(source, "support_surface.")
@@ -212,20 +283,40 @@ class RegionFile:
             rect: RectangleConfig = getattr(self, rect_key)
             n = _unit(plane.normal)
             dist = float(n @ (np.asarray(rect.centre) - np.asarray(plane.point)))
-            require(abs(dist) <= _PLANE_TOL_M, f"centre is not on the {plane_key} plane", source=source,
-                    key=f"{rect_key}.centre", expected=f"|distance to plane| <= {_PLANE_TOL_M} m",
-                    found=round(dist, 6))
+            require(
+                abs(dist) <= _PLANE_TOL_M,
+                f"centre is not on the {plane_key} plane",
+                source=source,
+                key=f"{rect_key}.centre",
+                expected=f"|distance to plane| <= {_PLANE_TOL_M} m",
+                found=round(dist, 6),
+            )
             if rect.u_axis is not None:
                 u = np.asarray(rect.u_axis, dtype=float)
                 nu = float(np.linalg.norm(u))
-                require(nu > 1e-6, "u_axis must be non-zero", source=source, key=f"{rect_key}.u_axis",
-                        found=list(rect.u_axis))
-                require(abs(float(n @ u)) / nu <= _AXIS_TOL, f"u_axis must lie in the {plane_key} plane",
-                        source=source, key=f"{rect_key}.u_axis", expected="u . normal = 0",
-                        found=round(float(n @ u) / nu, 6))
+                require(
+                    nu > 1e-6,
+                    "u_axis must be non-zero",
+                    source=source,
+                    key=f"{rect_key}.u_axis",
+                    found=list(rect.u_axis),
+                )
+                require(
+                    abs(float(n @ u)) / nu <= _AXIS_TOL,
+                    f"u_axis must lie in the {plane_key} plane",
+                    source=source,
+                    key=f"{rect_key}.u_axis",
+                    expected="u . normal = 0",
+                    found=round(float(n @ u) / nu, 6),
+                )
             else:
-                require(abs(n[2]) < 0.9, "a near-horizontal plane needs an explicit u_axis", source=source,
-                        key=f"{rect_key}.u_axis", expected="a unit 3-vector in the plane")
+                require(
+                    abs(n[2]) < 0.9,
+                    "a near-horizontal plane needs an explicit u_axis",
+                    source=source,
+                    key=f"{rect_key}.u_axis",
+                    expected="a unit 3-vector in the plane",
+                )
 
 
 # ---------------------------------------------------------------------------------------
@@ -259,8 +350,9 @@ class Rectangle:
     def corners(self) -> FloatArray:
         """The four corners (4, 3), world frame [m], in drawing order."""
         hu, hv = self.half_size
-        return np.array([self.centre + su * hu * self.u + sv * hv * self.v
-                         for su, sv in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+        return np.array(
+            [self.centre + su * hu * self.u + sv * hv * self.v for su, sv in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -308,9 +400,17 @@ class TaskRegion:
     def subset(self, index: NDArray[np.intp] | list[int]) -> TaskRegion:
         """The same region with only the samples in `index` (for staged solves)."""
         idx = np.asarray(index, dtype=np.intp)
-        return TaskRegion(spec=self.spec, source=self.source, sha256=self.sha256, task=self.task,
-                          support=self.support, positions=self.positions[idx], normals=self.normals[idx],
-                          forces=self.forces[idx], position_index=self.position_index[idx])
+        return TaskRegion(
+            spec=self.spec,
+            source=self.source,
+            sha256=self.sha256,
+            task=self.task,
+            support=self.support,
+            positions=self.positions[idx],
+            normals=self.normals[idx],
+            forces=self.forces[idx],
+            position_index=self.position_index[idx],
+        )
 
 
 def _unit(v: Any) -> FloatArray:
@@ -328,8 +428,13 @@ def _rectangle(plane: PlaneConfig, rect: RectangleConfig) -> Rectangle:
         u = np.cross([0.0, 0.0, 1.0], n)
         u /= np.linalg.norm(u)
     v = np.cross(n, u)
-    return Rectangle(centre=np.asarray(rect.centre, dtype=float), u=u, v=v, normal=n,
-                     half_size=0.5 * np.asarray(rect.size, dtype=float))
+    return Rectangle(
+        centre=np.asarray(rect.centre, dtype=float),
+        u=u,
+        v=v,
+        normal=n,
+        half_size=0.5 * np.asarray(rect.size, dtype=float),
+    )
 
 
 def _grid_positions(rect: Rectangle, samples: SampleConfig) -> FloatArray:
@@ -339,8 +444,7 @@ def _grid_positions(rect: Rectangle, samples: SampleConfig) -> FloatArray:
     coords = [(a, b) for b in sv for a in su]
     if samples.include_centre and not any(abs(a) < 1e-12 and abs(b) < 1e-12 for a, b in coords):
         coords.append((0.0, 0.0))
-    return np.array([rect.centre + a * rect.half_size[0] * rect.u + b * rect.half_size[1] * rect.v
-                     for a, b in coords])
+    return np.array([rect.centre + a * rect.half_size[0] * rect.u + b * rect.half_size[1] * rect.v for a, b in coords])
 
 
 def resolve(spec: RegionFile, source: str, sha256: str) -> TaskRegion:
@@ -352,9 +456,17 @@ def resolve(spec: RegionFile, source: str, sha256: str) -> TaskRegion:
     levels = np.linspace(fl.min, fl.max, fl.count) if fl.count > 1 else np.array([fl.min])
     pos_idx = np.repeat(np.arange(len(grid)), len(levels))
     forces = np.tile(levels, len(grid))
-    return TaskRegion(spec=spec, source=source, sha256=sha256, task=task, support=support,
-                      positions=grid[pos_idx], normals=np.tile(task.normal, (len(pos_idx), 1)),
-                      forces=forces, position_index=pos_idx)
+    return TaskRegion(
+        spec=spec,
+        source=source,
+        sha256=sha256,
+        task=task,
+        support=support,
+        positions=grid[pos_idx],
+        normals=np.tile(task.normal, (len(pos_idx), 1)),
+        forces=forces,
+        position_index=pos_idx,
+    )
 
 
 def region_from_dict(data: Any, source: str = "<dict>", sha256: str | None = None) -> TaskRegion:

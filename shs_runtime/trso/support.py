@@ -35,13 +35,28 @@ SUPPORT_VERSION = 1
 
 #: Names of the 18 k* entries, in order.
 K_STAR_NAMES: tuple[str, ...] = tuple(
-    f"{vec}_{ax}" for vec in ("s", "r_torso", "r_support_shoulder", "r_working_shoulder",
-                              "r_support_elbow", "r_support_hand") for ax in "xyz")
+    f"{vec}_{ax}"
+    for vec in ("s", "r_torso", "r_support_shoulder", "r_working_shoulder", "r_support_elbow", "r_support_hand")
+    for ax in "xyz"
+)
 
 #: Names of the 14 x_s entries, in order.
 X_S_NAMES: tuple[str, ...] = (
-    "b_x", "b_y", "q_ankle", "q_pelvis", "q_waist_yaw", "q_waist_roll", "q_waist_pitch",
-    "q_support_0", "q_support_1", "q_support_2", "q_support_3", "q_support_4", "q_support_5", "q_support_6")
+    "b_x",
+    "b_y",
+    "q_ankle",
+    "q_pelvis",
+    "q_waist_yaw",
+    "q_waist_roll",
+    "q_waist_pitch",
+    "q_support_0",
+    "q_support_1",
+    "q_support_2",
+    "q_support_3",
+    "q_support_4",
+    "q_support_5",
+    "q_support_6",
+)
 
 
 class InvalidSupportConfigurationError(ShsError):
@@ -225,8 +240,7 @@ class SupportConfiguration:
             "version": SUPPORT_VERSION,
             "status": self.solver.status,
             "valid": self.valid,
-            "violations": [{"term": v.term, "samples": list(v.samples), "message": v.message}
-                           for v in self.violations],
+            "violations": [{"term": v.term, "samples": list(v.samples), "message": v.message} for v in self.violations],
             "region": {"name": self.region_name, "file": self.region_file, "sha256": self.region_sha256},
             "robot": self.robot,
             "working_side": self.working_side,
@@ -244,11 +258,15 @@ class SupportConfiguration:
                 "angle_error_deg": _f(self.support.angle_error_deg),
             },
             "solver": {
-                "status": self.solver.status, "message": self.solver.message,
-                "exit_mode": self.solver.exit_mode, "iterations": self.solver.iterations,
+                "status": self.solver.status,
+                "message": self.solver.message,
+                "exit_mode": self.solver.exit_mode,
+                "iterations": self.solver.iterations,
                 "warm_start_iterations": self.solver.warm_start_iterations,
-                "evaluations": self.solver.evaluations, "time_s": _f(self.solver.time_s),
-                "objective": _f(self.solver.objective), "gradients": self.solver.gradients,
+                "evaluations": self.solver.evaluations,
+                "time_s": _f(self.solver.time_s),
+                "objective": _f(self.solver.objective),
+                "gradients": self.solver.gradients,
                 "terms": {k: _f(v) for k, v in self.solver.terms.items()},
             },
             "settings": self.settings,
@@ -270,24 +288,32 @@ class SupportConfiguration:
         r = _Reader(data, source)
         fmt = r.get("format", str)
         if fmt != SUPPORT_FORMAT:
-            raise ConfigError("not a support-configuration file", source=source, key="format",
-                              expected=SUPPORT_FORMAT, found=fmt)
+            raise ConfigError(
+                "not a support-configuration file", source=source, key="format", expected=SUPPORT_FORMAT, found=fmt
+            )
         version = r.get("version", int)
         if version != SUPPORT_VERSION:
-            raise ConfigError("unsupported version", source=source, key="version", expected=SUPPORT_VERSION,
-                              found=version)
+            raise ConfigError(
+                "unsupported version", source=source, key="version", expected=SUPPORT_VERSION, found=version
+            )
         status = r.get("status", str)
         valid = r.get("valid", bool)
-        violations = tuple(Violation(term=str(v["term"]), samples=tuple(int(i) for i in v.get("samples", [])),
-                                     message=str(v.get("message", ""))) for v in r.get("violations", list))
+        violations = tuple(
+            Violation(
+                term=str(v["term"]),
+                samples=tuple(int(i) for i in v.get("samples", [])),
+                message=str(v.get("message", "")),
+            )
+            for v in r.get("violations", list)
+        )
         if (status != "success" or not valid) and not allow_invalid:
             detail = "; ".join(f"{v.term}: {v.message}" for v in violations) or "no details recorded"
             raise InvalidSupportConfigurationError(
-                f"{source}: records a failed TRSO solve (status {status}, valid {valid}): {detail}")
+                f"{source}: records a failed TRSO solve (status {status}, valid {valid}): {detail}"
+            )
         joint_names = tuple(r.get("joint_names", list))
         if len(joint_names) != 29:
-            raise ConfigError("expected the 29 joint names", source=source, key="joint_names",
-                              found=len(joint_names))
+            raise ConfigError("expected the 29 joint names", source=source, key="joint_names", found=len(joint_names))
         xs = r.get("x_s", dict)
         missing = [n for n in X_S_NAMES if n not in xs]
         if missing:
@@ -299,54 +325,72 @@ class SupportConfiguration:
         for i, raw in enumerate(r.get("samples", list)):
             sr = _Reader(raw, source, f"samples[{i}].")
             dg = sr.sub("diagnostics")
-            samples.append(SupportSample(
-                index=sr.get("index", int),
-                target_position=sr.vec("target_position", 3),
-                target_normal=sr.vec("target_normal", 3),
-                target_force=sr.get("target_force", float),
-                q_working=sr.vec("q_working", 7),
-                support_normal_force=sr.get("support_normal_force", float),
-                posture=sr.vec("posture", 29),
-                palm_position=sr.vec("palm_position", 3),
-                diagnostics=SampleDiagnostics(
-                    hand_position_error=dg.get("hand_position_error", float),
-                    hand_angle_error_deg=dg.get("hand_angle_error_deg", float),
-                    zmp=dg.vec("zmp", 2), zmp_margin=dg.get("zmp_margin", float),
-                    residual_wrench=dg.vec("residual_wrench", 6),
-                    ground_normal_force=dg.get("ground_normal_force", float),
-                    friction_ground=dg.get("friction_ground", float),
-                    friction_support=dg.get("friction_support", float),
-                    support_force=dg.vec("support_force", 3), com=dg.vec("com", 3),
-                    torque_utilisation=dg.get("torque_utilisation", float),
-                    torque_joint=dg.get("torque_joint", str)),
-            ))
+            samples.append(
+                SupportSample(
+                    index=sr.get("index", int),
+                    target_position=sr.vec("target_position", 3),
+                    target_normal=sr.vec("target_normal", 3),
+                    target_force=sr.get("target_force", float),
+                    q_working=sr.vec("q_working", 7),
+                    support_normal_force=sr.get("support_normal_force", float),
+                    posture=sr.vec("posture", 29),
+                    palm_position=sr.vec("palm_position", 3),
+                    diagnostics=SampleDiagnostics(
+                        hand_position_error=dg.get("hand_position_error", float),
+                        hand_angle_error_deg=dg.get("hand_angle_error_deg", float),
+                        zmp=dg.vec("zmp", 2),
+                        zmp_margin=dg.get("zmp_margin", float),
+                        residual_wrench=dg.vec("residual_wrench", 6),
+                        ground_normal_force=dg.get("ground_normal_force", float),
+                        friction_ground=dg.get("friction_ground", float),
+                        friction_support=dg.get("friction_support", float),
+                        support_force=dg.vec("support_force", 3),
+                        com=dg.vec("com", 3),
+                        torque_utilisation=dg.get("torque_utilisation", float),
+                        torque_joint=dg.get("torque_joint", str),
+                    ),
+                )
+            )
         if not samples:
             raise ConfigError("no samples", source=source, key="samples")
         region = r.sub("region")
         base = r.sub("base")
         return cls(
-            region_name=region.get("name", str), region_file=region.get("file", str),
-            region_sha256=region.get("sha256", str), robot=r.get("robot", str),
+            region_name=region.get("name", str),
+            region_file=region.get("file", str),
+            region_sha256=region.get("sha256", str),
+            robot=r.get("robot", str),
             working_side=_side(r.get("working_side", str), source),
             joint_names=joint_names,
             x_s=np.array([float(xs[n]) for n in X_S_NAMES]),
-            base_position=base.vec("position", 3), base_quat_wxyz=base.vec("quat_wxyz", 4),
+            base_position=base.vec("position", 3),
+            base_quat_wxyz=base.vec("quat_wxyz", 4),
             k_star=r.vec("k_star", 18),
-            contact_offset=hand.vec("contact_offset", 3), palm_axis=hand.vec("palm_axis", 3),
+            contact_offset=hand.vec("contact_offset", 3),
+            palm_axis=hand.vec("palm_axis", 3),
             support=SupportHandDiagnostics(
-                contact_point=sup.vec("contact_point", 3), palm_position=sup.vec("palm_position", 3),
-                plane_distance=sup.get("plane_distance", float), region_margin=sup.get("region_margin", float),
-                angle_error_deg=sup.get("angle_error_deg", float)),
+                contact_point=sup.vec("contact_point", 3),
+                palm_position=sup.vec("palm_position", 3),
+                plane_distance=sup.get("plane_distance", float),
+                region_margin=sup.get("region_margin", float),
+                angle_error_deg=sup.get("angle_error_deg", float),
+            ),
             samples=tuple(samples),
             solver=SolverInfo(
                 status="success" if sol.get("status", str) == "success" else "failed",
-                message=sol.get("message", str), exit_mode=sol.get("exit_mode", int),
-                iterations=sol.get("iterations", int), warm_start_iterations=sol.get("warm_start_iterations", int),
-                evaluations=sol.get("evaluations", int), time_s=sol.get("time_s", float),
+                message=sol.get("message", str),
+                exit_mode=sol.get("exit_mode", int),
+                iterations=sol.get("iterations", int),
+                warm_start_iterations=sol.get("warm_start_iterations", int),
+                evaluations=sol.get("evaluations", int),
+                time_s=sol.get("time_s", float),
                 objective=sol.get("objective", float),
                 terms={str(k): float(v) for k, v in sol.get("terms", dict).items()},
-                gradients="finite-difference" if sol.get("gradients", str) == "finite-difference" else "analytic"),
-            valid=bool(valid), violations=violations, settings=dict(r.get("settings", dict)),
+                gradients="finite-difference" if sol.get("gradients", str) == "finite-difference" else "analytic",
+            ),
+            valid=bool(valid),
+            violations=violations,
+            settings=dict(r.get("settings", dict)),
         )
 
     @classmethod
@@ -396,16 +440,26 @@ def _sample_dict(s: SupportSample) -> dict[str, Any]:
     d = s.diagnostics
     return {
         "index": s.index,
-        "target_position": _l(s.target_position), "target_normal": _l(s.target_normal),
+        "target_position": _l(s.target_position),
+        "target_normal": _l(s.target_normal),
         "target_force": _f(s.target_force),
-        "q_working": _l(s.q_working), "support_normal_force": _f(s.support_normal_force),
-        "posture": _l(s.posture), "palm_position": _l(s.palm_position),
+        "q_working": _l(s.q_working),
+        "support_normal_force": _f(s.support_normal_force),
+        "posture": _l(s.posture),
+        "palm_position": _l(s.palm_position),
         "diagnostics": {
-            "hand_position_error": _f(d.hand_position_error), "hand_angle_error_deg": _f(d.hand_angle_error_deg),
-            "zmp": _l(d.zmp), "zmp_margin": _f(d.zmp_margin), "residual_wrench": _l(d.residual_wrench),
-            "ground_normal_force": _f(d.ground_normal_force), "friction_ground": _f(d.friction_ground),
-            "friction_support": _f(d.friction_support), "support_force": _l(d.support_force), "com": _l(d.com),
-            "torque_utilisation": _f(d.torque_utilisation), "torque_joint": d.torque_joint,
+            "hand_position_error": _f(d.hand_position_error),
+            "hand_angle_error_deg": _f(d.hand_angle_error_deg),
+            "zmp": _l(d.zmp),
+            "zmp_margin": _f(d.zmp_margin),
+            "residual_wrench": _l(d.residual_wrench),
+            "ground_normal_force": _f(d.ground_normal_force),
+            "friction_ground": _f(d.friction_ground),
+            "friction_support": _f(d.friction_support),
+            "support_force": _l(d.support_force),
+            "com": _l(d.com),
+            "torque_utilisation": _f(d.torque_utilisation),
+            "torque_joint": d.torque_joint,
         },
     }
 
@@ -423,8 +477,9 @@ class _Reader:
 
     def __init__(self, data: Any, source: str, prefix: str = "") -> None:
         if not isinstance(data, dict):
-            raise ConfigError("expected a mapping", source=source, key=prefix.rstrip(".") or None,
-                              found=type(data).__name__)
+            raise ConfigError(
+                "expected a mapping", source=source, key=prefix.rstrip(".") or None, found=type(data).__name__
+            )
         self.data, self.source, self.prefix = data, source, prefix
 
     def get(self, key: str, tp: type) -> Any:
@@ -449,6 +504,7 @@ class _Reader:
         except (TypeError, ValueError):
             a = np.zeros(0)
         if a.shape != (n,) or not np.all(np.isfinite(a)):
-            raise ConfigError("bad vector", source=self.source, key=self.prefix + key,
-                              expected=f"{n} finite numbers", found=v)
+            raise ConfigError(
+                "bad vector", source=self.source, key=self.prefix + key, expected=f"{n} finite numbers", found=v
+            )
         return a

@@ -51,8 +51,9 @@ def test_generic_needs_two_and_skips_failed(tmp_path: Path):
     with pytest.raises(ConfigError):
         GenericReference.load(tmp_path / "none.yaml")
     load_bundled_configuration("T1").save(tmp_path / "a.yaml")
-    (tmp_path / "b.yaml").write_text("format: shs-support-configuration\nversion: 1\nstatus: failed\nvalid: false\n"
-                                     "violations: []\n")
+    (tmp_path / "b.yaml").write_text(
+        "format: shs-support-configuration\nversion: 1\nstatus: failed\nvalid: false\nviolations: []\n"
+    )
     (tmp_path / "region.yaml").write_text("format: shs-trso-region/1\n")
-    configs, names, skipped = load_configurations(tmp_path)
+    _, names, skipped = load_configurations(tmp_path)
     assert names == ["a.yaml"] and len(skipped) == 1 and "failed" in skipped[0]

@@ -60,7 +60,6 @@ def test_gradients_near_the_solution(support_model, t1_result):
     P, x = _problem(support_model, t1_result)
     rng = np.random.default_rng(0)
     x = np.clip(x + 0.02 * rng.normal(size=x.size) * P.scale, P.lower, P.upper)
-    _, _, f_n = P.split(x)
     x[NXS + 7 :: 8] = np.array([60.0, 1.0, 40.0, 0.5, 20.0, 3.0])  # some samples on the cone, some inside
     clip = _clipped(P, x)
     assert clip.any() and not clip.all(), "both friction branches must be exercised"

@@ -13,9 +13,13 @@ from shs_runtime.wbkr import reference_wbkr
 
 def _random_x(model: SupportModel, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = model.q_lower + 0.1, model.q_upper - 0.1
-    x_s = np.r_[rng.uniform(-0.3, 0.3, 2), rng.uniform(lo[model.i_ankle[0]], hi[model.i_ankle[0]]),
-                rng.uniform(-0.3, 0.8), rng.uniform(lo[model.i_waist], hi[model.i_waist]),
-                rng.uniform(lo[model.i_support], hi[model.i_support])]
+    x_s = np.r_[
+        rng.uniform(-0.3, 0.3, 2),
+        rng.uniform(lo[model.i_ankle[0]], hi[model.i_ankle[0]]),
+        rng.uniform(-0.3, 0.8),
+        rng.uniform(lo[model.i_waist], hi[model.i_waist]),
+        rng.uniform(lo[model.i_support], hi[model.i_support]),
+    ]
     return x_s, rng.uniform(lo[model.i_working], hi[model.i_working])
 
 

@@ -68,11 +68,14 @@ def test_t1_quasi_static_balance_is_consistent(t1_result, t1, support_model):
     for s in cfg.samples:
         eps = s.diagnostics.residual_wrench
         F, tau = eps[:3], eps[3:]
-        np.testing.assert_allclose(F, [0, 0, -mg] + s.target_force * s.target_normal + s.diagnostics.support_force,
-                                   atol=1e-9)
-        N = -F[2]
-        assert N == pytest.approx(s.diagnostics.ground_normal_force)
-        np.testing.assert_allclose(s.diagnostics.zmp - cfg.foot_midpoint[:2], [tau[1] / N, -tau[0] / N], atol=1e-12)
+        np.testing.assert_allclose(
+            F, [0, 0, -mg] + s.target_force * s.target_normal + s.diagnostics.support_force, atol=1e-9
+        )
+        normal = -F[2]
+        assert normal == pytest.approx(s.diagnostics.ground_normal_force)
+        np.testing.assert_allclose(
+            s.diagnostics.zmp - cfg.foot_midpoint[:2], [tau[1] / normal, -tau[0] / normal], atol=1e-12
+        )
         # support force: f_n along -n_S (onto the robot) plus a tangential part in the plane
         f = s.diagnostics.support_force
         assert f @ t1.support.normal == pytest.approx(s.support_normal_force)
@@ -81,14 +84,14 @@ def test_t1_quasi_static_balance_is_consistent(t1_result, t1, support_model):
 def test_t1_postures_within_limits_and_consistent(t1_result, support_model):
     cfg = t1_result.configuration
     d = support_model.desc
-    P = cfg.postures()
-    assert P.shape == (30, 29)
-    assert np.all(P >= d.q_lower - 1e-9) and np.all(P <= d.q_upper + 1e-9)
+    post = cfg.postures()
+    assert post.shape == (30, 29)
+    assert np.all(post >= d.q_lower - 1e-9) and np.all(post <= d.q_upper + 1e-9)
     # the shared part is identical across samples, the working arm varies
     shared = np.setdiff1d(np.arange(29), support_model.i_working)
-    assert np.ptp(P[:, shared], axis=0).max() == 0.0
-    assert np.ptp(P[:, support_model.i_working], axis=0).max() > 0.05
-    np.testing.assert_allclose(P[:, support_model.i_working], [s.q_working for s in cfg.samples])
+    assert np.ptp(post[:, shared], axis=0).max() == 0.0
+    assert np.ptp(post[:, support_model.i_working], axis=0).max() > 0.05
+    np.testing.assert_allclose(post[:, support_model.i_working], [s.q_working for s in cfg.samples])
     assert cfg.joint_names == d.joint_names
 
 
@@ -102,10 +105,12 @@ def test_support_configuration_round_trip(t1_result, tmp_path: Path):
     np.testing.assert_array_equal(back.postures(), cfg.postures())
     assert back.region_sha256 == cfg.region_sha256
     assert back.solver.iterations == cfg.solver.iterations
-    np.testing.assert_array_equal(back.samples[7].diagnostics.residual_wrench, cfg.samples[7].diagnostics.residual_wrench)
+    np.testing.assert_array_equal(
+        back.samples[7].diagnostics.residual_wrench, cfg.samples[7].diagnostics.residual_wrench
+    )
     assert back.samples[7].diagnostics.zmp_margin == cfg.samples[7].diagnostics.zmp_margin
     ref = back.reference_sample()
-    assert ref.target_force in (30.0, 45.0)
+    assert ref.target_force in {30.0, 45.0}
     np.testing.assert_allclose(ref.target_position, load_bundled_region("T1").task.centre)
     assert back.nearest_sample(back.samples[3].target_position, 45.0).index == 3
 
@@ -117,7 +122,8 @@ def test_bundled_configurations_load_and_match_their_regions():
         import hashlib
 
         assert cfg.region_sha256 == hashlib.sha256(bundled_region_path(name).read_bytes()).hexdigest(), (
-            f"{bundled_configuration_path(name)} is stale: regenerate it (docs/trso.md)")
+            f"{bundled_configuration_path(name)} is stale: regenerate it (docs/trso.md)"
+        )
 
 
 def test_t2_t3_give_different_valid_configurations(t1_result, support_model):
