@@ -312,11 +312,14 @@ def trial_metrics(d: TrialData) -> dict[str, Any]:
                 levels[k + 1] if k + 1 < len(levels) else w.force + (levels[1] - levels[0] if len(levels) > 1 else 10.0)
             )
             lr = mt.level_sustained(d.force[m], w.force, nxt)
-            if d.fell:
+            # A level counts only if its whole window was recorded in ACTIVE (a fall ends the
+            # recording: the levels before it stand, the one it happened in and later do not).
+            complete = d.t.size > 0 and float(d.t[-1]) >= w.t1 - 0.05
+            if not complete:
                 lr = mt.LevelResult(level=lr.level, mean=lr.mean, std=lr.std, sustained=False)
-            res.append(lr)
-            if not d.fell:
+            else:
                 max_f = max(max_f, mt.max_sustained_force(d.t[m], d.force[m]))
+            res.append(lr)
         out["levels"] = levels
         out["level_mean"] = [r.mean for r in res]
         out["level_std"] = [r.std for r in res]
