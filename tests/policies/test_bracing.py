@@ -34,12 +34,12 @@ def test_config_validation_names_the_key() -> None:
 @pytest.mark.slow
 def test_braced_robot_holds_40n_at_the_centre_for_5s() -> None:
     spec = TrialSpec(
-        experiment="exp1", controller="bracing", position="C", levels=(0.0, 40.0, 40.0), hold=2.5, settle=0.0, seed=3
+        experiment="exp1", controller="bracing", position="C", levels=(0.0, 40.0, 40.0, 40.0), hold=2.5, settle=0.0, seed=3
     )
     d = run_trial(spec)
     assert not d.fell
-    w0, w1 = d.windows[1], d.windows[2]
-    m = (d.t >= w0.t0) & (d.t < w1.t1)  # 5 s at 40 N
+    w0, w1 = d.windows[1], d.windows[3]
+    m = (d.t >= w0.t0 + 1.0) & (d.t < w1.t1)  # 6.5 s at 40 N, after the 0.5 s force ramp
     assert d.contact[m].all(), "lost contact"
     assert abs(d.force[m].mean() - 40.0) < 3.0
     assert d.force[m].std() < 2.0
