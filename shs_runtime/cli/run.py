@@ -22,6 +22,7 @@ from hal.sim.backend import SimBackend, SimConfig
 from policies.controller import Controller
 from shs_runtime.config import from_dict, load_yaml
 from shs_runtime.errors import ConfigError, NotAvailableError, ShsError
+from policies.dual_policy import SupportReference
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary, TaskFn
 
 BACKENDS = ("sim", "g1", "replay")
@@ -37,6 +38,8 @@ class RunConfig:
     """bracing (default): the main job, a braced figure-eight at 25 N on T1 (`shs_runtime.eval`)."""
     bundle: str | None = None
     """Policy bundle directory (required with controller policy)."""
+    support: str | None = None
+    """TRSO support-configuration file giving the policy's k* (default: bundled T1)."""
     duration: float = 10.0
     """Run time after start [s] (ramp and hold included)."""
     sim: SimConfig = field(default_factory=SimConfig)
@@ -57,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=BACKENDS, help="robot backend (default: sim)")
     p.add_argument("--controller", choices=CONTROLLERS, help="controller in ACTIVE (default: bracing, the braced figure-eight at 25 N on T1)")
     p.add_argument("--bundle", type=Path, help="policy bundle directory (with --controller policy)")
+    p.add_argument("--support", type=Path, help="TRSO support configuration for the policy's k* (default: T1)")
     p.add_argument("--duration", type=float, help="run time [s] (default: 10)")
     p.add_argument("--config", type=Path, help="YAML file with RunConfig keys (backend, sim, runner...)")
     p.add_argument("--summary-json", type=Path, help="write the run summary as JSON to this file")
@@ -78,6 +82,8 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         cfg = replace(cfg, controller=args.controller)
     if args.bundle is not None:
         cfg = replace(cfg, bundle=str(args.bundle))
+    if args.support is not None:
+        cfg = replace(cfg, support=str(args.support))
     if cfg.controller == "policy" and not cfg.bundle:
         raise ConfigError("--controller policy needs --bundle DIR", source="argument", key="--bundle")
     if args.duration is not None:
@@ -114,7 +120,19 @@ def make_controller(cfg: RunConfig) -> tuple[Controller | None, TaskFn | None]:
     )
     assert cfg.bundle is not None
     return policy_for_scene(cfg.bundle, surfaces, working_side=sc.working_side,
-                            control_dt=r.pd_period * r.control_decimation, pd_period=r.pd_period)
+                            control_dt=r.pd_period * r.control_decimation, pd_period=r.pd_period,
+                            support=support_reference(cfg.support))
+
+
+def support_reference(path: str | None) -> SupportReference:
+    """k* for the policy from a TRSO support configuration (the bundled T1 by default).
+
+    An invalid (failed) configuration is refused by the loader, naming the violations.
+    """
+    from shs_runtime.trso.support import SupportConfiguration, load_bundled_configuration
+
+    config = load_bundled_configuration("T1") if path is None else SupportConfiguration.load(path)
+    return SupportReference(k_star=tuple(float(v) for v in config.k_star))
 
 
 def format_summary(s: RunSummary) -> str:
