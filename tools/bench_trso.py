@@ -57,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--skip-fd", action="store_true", help="skip the (slow) finite-difference solve")
     ap.add_argument("--paper", action="store_true", help="also time plain SLSQP from the nominal posture")
+    ap.add_argument(
+        "--paper-fd", action="store_true", help="with --paper: also plain SLSQP with FD gradients (minutes)"
+    )
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
 
@@ -138,6 +141,17 @@ def main(argv: list[str] | None = None) -> int:
             "slsqp_iterations": cp.solver.iterations,
             "objective": cp.solver.objective,
         }
+        if a.paper_fd:
+            wall_q, cpu_q, r_q = _timed(lambda: optimise(region, plain, model=model, gradients="finite-difference"), 1)
+            cq = r_q.configuration
+            res["solve_plain_slsqp_finite_difference"] = {
+                "wall_s": wall_q,
+                "cpu_s": cpu_q,
+                "status": cq.status,
+                "slsqp_iterations": cq.solver.iterations,
+                "objective": cq.solver.objective,
+                "speedup_cpu": cpu_q / cpu_p,
+            }
 
     if a.json:
         print(json.dumps(res, indent=2))
@@ -170,6 +184,12 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"  plain SLSQP from nominal:  {p['cpu_s']:.2f} s CPU, {p['slsqp_iterations']} iterations, "
             f"objective {p['objective']:.3f}, {p['status']}"
+        )
+    if "solve_plain_slsqp_finite_difference" in res:
+        q = res["solve_plain_slsqp_finite_difference"]
+        print(
+            f"  plain SLSQP, FD gradients: {q['cpu_s']:.2f} s CPU, {q['slsqp_iterations']} iterations, "
+            f"objective {q['objective']:.3f}, {q['status']}  -> {q['speedup_cpu']:.0f}x"
         )
     d = res["t1_diagnostics"]
     print(

@@ -243,6 +243,19 @@ class SupportModel:
         self.a_s = self.palm_axes[self.support_side]
         self._base_cache: tuple[bytes, FloatArray] | None = None
 
+    def matches(
+        self, working_side: Side, palm_axis: tuple[float, float, float] | None, knee_angle: float | None
+    ) -> bool:
+        """Whether this model was built for these settings (else build another)."""
+        axes = palm_axes(self.desc, palm_axis)
+        kf = self.desc.keyframe_q("knees_bent_stand")[self.desc.joint_index("left_knee_joint")]
+        knee = float(kf if knee_angle is None else knee_angle)
+        return (
+            working_side == self.working_side
+            and knee == self.knee_angle
+            and all(np.allclose(axes[s], self.palm_axes[s]) for s in ("left", "right"))
+        )
+
     # -- configuration --------------------------------------------------------------------
     @property
     def q_lower(self) -> FloatArray:

@@ -141,7 +141,7 @@ class TrsoSettings:
     """Palm-normal axis of the right hand in its hand frame (the left hand uses the mirror
     image): the direction the hand pushes, aligned with -n by the orientation terms. None:
     from the wrist-yaw joint through the far cap of the hand capsule (`model.push_axis`,
-    ~(0.991, -0.132, 0) for the right hand: end-on, through the wrist)."""
+    ~(0.991, +0.132, 0) for the right hand: end-on, through the wrist)."""
     knee_angle: float | None = None
     """Fixed knee bend [rad]; None: the `knees_bent_stand` keyframe (0.669)."""
     weights: TrsoWeights = field(default_factory=TrsoWeights)
@@ -346,7 +346,7 @@ class TrsoProblem:
         self.region = region
         self.settings = settings or TrsoSettings()
         s = self.settings
-        if model is None or model.working_side != region.working_side:
+        if model is None or not model.matches(region.working_side, s.palm_axis, s.knee_angle):
             model = SupportModel(working_side=region.working_side, palm_axis=s.palm_axis, knee_angle=s.knee_angle)
         self.model = model
         self.N = region.n_samples

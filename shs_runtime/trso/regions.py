@@ -32,7 +32,7 @@ import yaml
 from numpy.typing import NDArray
 
 from shs_runtime.config import from_dict, require, to_dict
-from shs_runtime.errors import ConfigError
+from shs_runtime.errors import ConfigError, UnknownNameError
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
@@ -511,8 +511,6 @@ def save_region(spec: RegionFile, path: str | Path) -> None:
 def bundled_region_path(name: str = "T1") -> Path:
     """Path of a bundled example region (T1, T2, T3)."""
     if name not in BUNDLED_REGIONS:
-        from shs_runtime.errors import UnknownNameError
-
         raise UnknownNameError("bundled region", name, BUNDLED_REGIONS)
     return Path(str(resources.files("shs_runtime.trso").joinpath(f"data/{name.lower()}.yaml")))
 
