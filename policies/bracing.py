@@ -253,6 +253,8 @@ class BracingConfig:
     """The normal IK target never goes farther than this behind the calibrated surface [m]."""
     lean_bow: float = 0.02
     """Centre of mass ahead of the foot midpoint in the bow posture [m]."""
+    bow_waist_weight: float = 0.5
+    """Weight of the bow's waist pitch staying at the support configuration's [1/rad]."""
     support_mu: float = 0.4
     """Friction used to bound the tangential supporting force (below the surface's)."""
     support_min_normal: float = 8.0
@@ -556,6 +558,9 @@ class BracingController:
                     1.0 * (oMf.rotation @ s.push_axis - axis),
                     [10.0 * (c[0] - cfg.lean_bow)],
                     0.02 * (x - x0),
+                    # Bow at the hips, not the waist: the waist pitch motor would carry the
+                    # cantilevered trunk (thermal derate within ~3 s in the sim).
+                    [cfg.bow_waist_weight * (x[3] - x0[3])],
                 ]
             )
 

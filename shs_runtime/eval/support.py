@@ -147,8 +147,9 @@ def trso_reference(region: TaskRegion) -> BracingReference | None:
 
 
 #: Which support configurations `support_reference` uses: "trso" (bundled TRSO solutions,
-#: falling back to the built-in design when a region has none) or "builtin".
-SUPPORT_SOURCE = {"value": "builtin"}
+#: falling back to the built-in design when a region has none; the default) or "builtin" (the
+#: least-squares design above, kept for comparison).
+SUPPORT_SOURCE = {"value": "trso"}
 
 
 def support_reference(region: TaskRegion, variant: str = "shs") -> BracingReference:
