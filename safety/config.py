@@ -259,8 +259,6 @@ class PowerLimits:
 class ReactionConfig:
     """How the safe reactions move."""
 
-    damping_kd: float = 5.0
-    """kd of the damping reaction [Nm s/rad] (common G1 practice: 3..8)."""
     release_duration_s: float = 6.0
     """Soft stop from ACTIVE, when the fault is not the controller's own (overruns, expired or
     rejected targets): the controller keeps running, first with the working-hand force command
@@ -281,7 +279,6 @@ class ReactionConfig:
     """The derate scale changes by at most this much per second [1/s] (no torque step)."""
 
     def validate(self, source: str) -> None:
-        require(0 < self.damping_kd <= 20, "must be in (0, 20]", source=source, key="damping_kd", found=self.damping_kd)
         require(
             self.release_duration_s >= 0,
             "must be >= 0",

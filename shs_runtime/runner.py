@@ -48,7 +48,7 @@ from safety.reactions import DerateFilter, Gains, SoftStop, smoothstep
 from safety.supervisor import Level, Supervisor
 from safety.watchdogs import build_supervisor, tilt_of
 from shs_runtime.clock import Clock, SimClock, WallClock
-from shs_runtime.config import require
+from shs_runtime.config import require, to_dict
 from shs_runtime.errors import ShsError
 from shs_runtime.executor import ControllerExecutor
 from shs_runtime.robot.description import RobotDescription, Side, default_description, other_side
@@ -704,7 +704,12 @@ class Runner:
         faulted = self.mode in (Mode.DAMPING, Mode.PASSIVE)
         sup.reset(self.tick)
         level = sup.check_state(state, self.tick)
-        if faulted and level < Level.SOFT_STOP:
+        if faulted and level >= Level.SOFT_STOP:
+            # Something has not recovered: the robot stays where it is, and the log says why.
+            if level < Level.DAMP:
+                sup.trip(self.tick, "operator", Level.DAMP, f"reset refused: {sup.latched_reason}")
+            return sup.latched
+        if faulted:
             try:
                 self._check_engage(state)
             except EngageRefused as exc:
@@ -746,6 +751,7 @@ class Runner:
         safety["frames"] = self.frames.stats.as_dict()
         safety["compute"] = self.safety_stats.summary_us()
         safety["derate_applied_min"] = self._derate_min
+        safety["config"] = to_dict(self.config.safety)
         return RunSummary(
             backend=self.backend.capabilities.name,
             controller=self.controller.name,

@@ -3,9 +3,14 @@
     shs-run --backend sim --duration 10 --summary-json out.json
     shs-run --backend sim --realtime --viewer          # watch it (needs a display)
     shs-run --backend sim --config my_run.yaml         # sim/runner settings from YAML
+    shs-run --backend sim --safety-config safety.yaml  # safety thresholds from YAML
+    shs-run --backend sim --estop-zenoh                # e-stop on any message on shs/control/estop
 
 The CLI is thin: it parses arguments into a `RunConfig`, builds the backend, controller and
 runner, runs, prints the summary and exits non-zero on a fault or an error.
+
+While it runs, every safety verdict change is printed as it happens; on a terminal, Enter (or
+space / 'e' + Enter) is an e-stop, 'r' + Enter an operator reset, 'q' + Enter a stop.
 """
 
 from __future__ import annotations
@@ -20,10 +25,13 @@ from typing import Any, Literal
 
 from hal.sim.backend import SimBackend, SimConfig
 from policies.controller import Controller
+from policies.dual_policy import SupportReference
+from safety.config import load_safety_config
+from safety.estop import EStopConfig, KeyboardEStop, ZenohEStop
 from shs_runtime.config import from_dict, load_yaml
 from shs_runtime.errors import ConfigError, NotAvailableError, ShsError
-from policies.dual_policy import SupportReference
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary, TaskFn
+from shs_runtime.sinks import TickRecord
 
 BACKENDS = ("sim", "g1", "replay")
 CONTROLLERS = ("bracing", "hold", "policy")
@@ -46,6 +54,8 @@ class RunConfig:
     runner: RunnerConfig = field(default_factory=RunnerConfig)
     viewer: bool = False
     """Open the interactive MuJoCo viewer (sim only, needs a display; implies real time)."""
+    estop: EStopConfig = field(default_factory=EStopConfig)
+    """E-stop inputs: the terminal (on by default, only on a tty) and Zenoh (off by default)."""
 
     def validate(self, source: str) -> None:
         if self.duration <= 0:
@@ -58,7 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the SHS runtime: ramp to the standing pose, hold, run the controller.",
     )
     p.add_argument("--backend", choices=BACKENDS, help="robot backend (default: sim)")
-    p.add_argument("--controller", choices=CONTROLLERS, help="controller in ACTIVE (default: bracing, the braced figure-eight at 25 N on T1)")
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        help="controller in ACTIVE (default: bracing, the braced figure-eight at 25 N on T1)",
+    )
     p.add_argument("--bundle", type=Path, help="policy bundle directory (with --controller policy)")
     p.add_argument("--support", type=Path, help="TRSO support configuration for the policy's k* (default: T1)")
     p.add_argument("--duration", type=float, help="run time [s] (default: 10)")
@@ -68,6 +82,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", action="store_true", help="sim: open the MuJoCo viewer (needs a display)")
     p.add_argument("--seed", type=int, help="sim: noise seed")
     p.add_argument("--quiet", action="store_true", help="print only errors")
+    s = p.add_argument_group("safety")
+    s.add_argument("--safety-config", type=Path, help="YAML file of safety thresholds (safety/default_safety.yaml)")
+    s.add_argument("--no-keyboard", action="store_true", help="do not read e-stop / reset keys from the terminal")
+    s.add_argument(
+        "--estop-zenoh", action="store_true", help="e-stop on any Zenoh message on --estop-key (off by default)"
+    )
+    s.add_argument("--estop-key", help="Zenoh key expression of the e-stop (default: shs/control/estop)")
+    s.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
+    s.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on")
     return p
 
 
@@ -95,7 +118,28 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         sim = replace(sim, realtime=True)
     if args.seed is not None:
         sim = replace(sim, seed=args.seed)
-    return replace(cfg, sim=sim, viewer=cfg.viewer or args.viewer)
+    return _safety_args(replace(cfg, sim=sim, viewer=cfg.viewer or args.viewer), args)
+
+
+def _safety_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
+    """--safety-config and the e-stop flags on top of the config file."""
+    runner = cfg.runner
+    if args.safety_config is not None:
+        runner = replace(runner, safety=load_safety_config(args.safety_config))
+    estop = cfg.estop
+    if args.no_keyboard:
+        estop = replace(estop, keyboard=False)
+    z = estop.zenoh
+    if args.estop_zenoh:
+        z = replace(z, enabled=True)
+    if args.estop_key is not None:
+        z = replace(z, key=args.estop_key)
+    if args.zenoh_connect:
+        z = replace(z, connect=tuple(args.zenoh_connect))
+    if args.zenoh_listen:
+        z = replace(z, listen=tuple(args.zenoh_listen))
+    z.validate("argument")
+    return replace(cfg, runner=runner, estop=replace(estop, zenoh=z))
 
 
 def make_backend(cfg: RunConfig) -> SimBackend:
@@ -140,7 +184,7 @@ def format_summary(s: RunSummary) -> str:
     lines = [
         f"shs-run: {s.backend} / {s.controller}: {s.duration_s:.2f} s, {s.ticks} PD ticks "
         f"({s.control_ticks} control ticks), final mode {s.final_mode}",
-        f"  modes        " + ", ".join(f"{k} {v / 200:.2f} s" for k, v in s.modes.items() if v),
+        "  modes        " + ", ".join(f"{k} {v / 200:.2f} s" for k, v in s.modes.items() if v),
         f"  tick compute p50 {tc['p50_us']:.0f} us  p99 {tc['p99_us']:.0f} us  max {tc['max_us']:.0f} us"
         f"   (controller p50 {cc['p50_us']:.0f} us, p99 {cc['p99_us']:.0f} us)",
         f"  overruns     {s.overruns}   wall time {s.wall_time_s:.2f} s "
@@ -150,10 +194,11 @@ def format_summary(s: RunSummary) -> str:
     ]
     if s.truth:
         lines.append(
-            f"  sim truth    pelvis height {s.truth['pelvis_height_min_m']:.3f}..{s.truth['pelvis_height_max_m']:.3f} m, "
+            f"  sim truth    pelvis height {s.truth['pelvis_height_min_m']:.3f}.."
+            f"{s.truth['pelvis_height_max_m']:.3f} m, "
             f"max foot slip {s.truth['max_foot_slip_m'] * 1000:.1f} mm"
         )
-    lines.append(f"  safety       {s.safety['latched']}" + (f" ({s.safety['reason']})" if s.safety["reason"] else ""))
+    lines += format_safety(s.safety)
     if s.faults:
         lines.append(f"  faults       {len(s.faults)}:")
         lines += [f"    tick {f['tick']}: {f['watchdog']} -> {f['level']}: {f['reason']}" for f in s.faults]
@@ -163,6 +208,49 @@ def format_summary(s: RunSummary) -> str:
     if s.error:
         lines.append(f"  error        {s.error}")
     return "\n".join(lines)
+
+
+def format_safety(safety: dict[str, Any], max_events: int = 40) -> list[str]:
+    """The supervisor's state: latched level and why, counts, its cost, and every event."""
+    latched = safety["latched"] + (f" ({safety['reason']})" if safety["reason"] else "")
+    fr, sc = safety.get("frames", {}), safety.get("compute", {})
+    lines = [
+        f"  safety       {latched}",
+        f"  supervisor   reaction {safety.get('reaction', '-')}, trips {safety.get('trips', 0)}, "
+        f"resets {safety.get('resets', 0)}, derate min {safety.get('derate_applied_min', 1.0):.2f}, "
+        f"frames dropped {fr.get('dropped', 0)} (repeated tick {fr.get('repeated_tick', 0)}, "
+        f"backwards {fr.get('backwards', 0)}, no new frame {fr.get('no_new_frame', 0)})",
+    ]
+    if sc:
+        lines.append(f"  safety cost  p50 {sc['p50_us']:.0f} us  p99 {sc['p99_us']:.0f} us per tick")
+    events = safety.get("events", [])
+    lines.append(f"  events       {len(events) + safety.get('events_dropped', 0)}" + (":" if events else ""))
+    lines += [f"    {format_event(e)}" for e in events[:max_events]]
+    if len(events) > max_events:
+        lines.append(f"    ... {len(events) - max_events} more in --summary-json")
+    return lines
+
+
+def format_event(e: dict[str, Any]) -> str:
+    """One verdict change: tick, watchdog, previous -> new level, why, and the reaction."""
+    return (
+        f"tick {e['tick']}: {e['watchdog']} {e['previous']} -> {e['level']} "
+        f"({e['reason'] or 'cleared'}) -> {e['reaction']}"
+    )
+
+
+class EventPrinter:
+    """Prints every safety event as it happens (behind an `AsyncSink`: it never blocks the loop)."""
+
+    def __init__(self, stream: Any = None) -> None:
+        self.stream = stream if stream is not None else sys.stdout
+
+    def publish(self, record: TickRecord) -> None:
+        for e in record.events:
+            print(f"shs-run: {format_event(e.as_dict())}", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        pass
 
 
 def _attach_viewer(backend: SimBackend) -> Any:
@@ -187,13 +275,14 @@ def main(argv: list[str] | None = None) -> int:
         controller, task = (job.controller, job.task) if job is not None else make_controller(cfg)
         runner = Runner(backend, controller=controller, task=task, config=cfg.runner,
                         working_side=cfg.sim.scene.working_side,
+                        sinks=[] if args.quiet else [EventPrinter()],
                         inline_sinks=[job.sink(backend)] if job is not None else ())
         viewer = None
         if cfg.viewer:
             backend.open()
             viewer = _attach_viewer(backend)
             runner_sinks_viewer(runner, viewer, backend)
-        summary = runner.run(cfg.duration)
+        summary = _run_with_estops(runner, cfg, quiet=args.quiet)
         if viewer is not None:
             viewer.close()
     except ShsError as exc:
@@ -208,6 +297,25 @@ def main(argv: list[str] | None = None) -> int:
             print(job.format(job.result(fell=summary.fell)))
     failed = summary.fell or bool(summary.faults) or summary.error is not None
     return 1 if failed else 0
+
+
+def _run_with_estops(runner: Runner, cfg: RunConfig, *, quiet: bool) -> RunSummary:
+    """Run with the keyboard (on a terminal) and the Zenoh e-stop (when enabled) attached."""
+    keyboard = zenoh_estop = None
+    if cfg.estop.keyboard:
+        keyboard = KeyboardEStop(runner.estop, on_reset=runner.request_reset, on_quit=runner.request_stop)
+        if keyboard.start() and not quiet:
+            print("shs-run: Enter = e-stop, r + Enter = operator reset, q + Enter = stop", flush=True)
+    try:
+        if cfg.estop.zenoh.enabled:
+            zenoh_estop = ZenohEStop(runner.estop, cfg.estop.zenoh)
+            zenoh_estop.start()
+        return runner.run(cfg.duration)
+    finally:
+        if keyboard is not None:
+            keyboard.stop()
+        if zenoh_estop is not None:
+            zenoh_estop.close()
 
 
 def runner_sinks_viewer(runner: Runner, viewer: Any, backend: SimBackend) -> None:

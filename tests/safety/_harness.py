@@ -105,6 +105,10 @@ def run(
         sinks=sinks,
         inline_sinks=[sink, *inline],
     )
+    for s in inline:
+        bind = getattr(s, "bind", None)
+        if bind is not None:
+            bind(runner)
     summary = runner.run(duration, handle_signals=handle_signals)
     return Run(runner, backend, summary, sink.records, written)
 
@@ -145,7 +149,9 @@ class StubController:
 
     name = "stub"
 
-    def __init__(self, kind: str | None = None, at: int = 1, sleep_s: float = 0.0, arm: Sequence[int] = range(22, 29)) -> None:
+    def __init__(
+        self, kind: str | None = None, at: int = 1, sleep_s: float = 0.0, arm: Sequence[int] = range(22, 29)
+    ) -> None:
         self.hold = HoldController()
         self.kind = kind
         self.at = at
@@ -241,3 +247,23 @@ class Hook:
 
     def close(self) -> None:
         self.closed = True
+
+
+class At:
+    """An inline sink that calls `fn(runner)` once, after the record of runner tick `tick`."""
+
+    def __init__(self, tick: int, fn: Callable[[Runner], None]) -> None:
+        self.tick = tick
+        self.fn = fn
+        self.runner: Runner | None = None
+
+    def bind(self, runner: Runner) -> None:
+        self.runner = runner
+
+    def publish(self, record: TickRecord) -> None:
+        if record.tick == self.tick:
+            assert self.runner is not None
+            self.fn(self.runner)
+
+    def close(self) -> None:
+        pass

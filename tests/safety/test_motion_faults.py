@@ -9,14 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from hal.sim import faults as F
+from hal.sim import faults as fx
 from hal.sim.backend import SimConfig
 from safety.config import SafetyConfig
 from shs_runtime.robot.description import NUM_JOINTS
 from shs_runtime.robot.pinocchio_model import RobotKinematics
 from shs_runtime.runner import RunnerConfig
 
-from ._harness import ACTIVE_FROM, BRACE_SURFACE, FAST, StubController, commanded_torque, is_damping, run, tilt
+from ._harness import ACTIVE_FROM, StubController, commanded_torque, is_damping, run, tilt
 
 LIMITS = SafetyConfig().motion
 
@@ -39,10 +39,10 @@ def _oracle(r, kin: RobotKinematics) -> tuple[int | None, str]:
 @pytest.mark.parametrize(
     ("push", "expect"),
     [
-        (F.Push(start=120, duration=40, force=(0.0, 400.0, 0.0)), ("pelvis_height", "pelvis")),  # shove sideways
-        (F.Push(start=120, duration=30, torque=(0.0, 0.0, 300.0)), ("motion", "gyro")),  # spin
-        (F.Push(start=120, duration=3, body="right_hand_link", force=(0.0, -300.0, 300.0)), ("motion", "dq")),  # knock
-        (F.Push(start=120, duration=100, force=(0.0, 0.0, -2500.0)), ("motion", "dq")),  # crush: knees buckle
+        (fx.Push(start=120, duration=40, force=(0.0, 400.0, 0.0)), ("pelvis_height", "pelvis")),  # shove sideways
+        (fx.Push(start=120, duration=30, torque=(0.0, 0.0, 300.0)), ("motion", "gyro")),  # spin
+        (fx.Push(start=120, duration=3, body="right_hand_link", force=(0.0, -300.0, 300.0)), ("motion", "dq")),  # knock
+        (fx.Push(start=120, duration=100, force=(0.0, 0.0, -2500.0)), ("motion", "dq")),  # crush: knees buckle
     ],
     ids=["shove", "spin", "knock", "crush"],
 )
@@ -60,48 +60,63 @@ def test_tilt_alone_damps_in_the_tick_it_passes_1_rad(kin):
     cfg = RunnerConfig(
         ramp_duration=0.5, hold_duration=0.25, safety=SafetyConfig(motion=LIMITS.__class__(min_pelvis_height=0.0))
     )
-    r = run(2.0, config=cfg, faults=[F.Push(start=120, duration=60, force=(250.0, 0.0, 0.0))])
+    r = run(2.0, config=cfg, faults=[fx.Push(start=120, duration=40, force=(0.0, 400.0, 0.0))])
     crossed = next(rec.tick for rec in r.records if tilt(rec) > 1.0)
     assert r.first_event("motion", "damp").tick == crossed == r.first_mode("damping")
     assert "tilt" in r.first_event("motion", "damp").reason
 
 
-def test_removing_the_surface_a_braced_robot_leans_on_ends_in_damping(kin):
-    """A lean onto the support panel (the supporting arm forward, a forward push standing in for
-    the lean); the panel disappears: the robot falls forward and is damped as it crosses."""
-    lean = StubController("brace", at=1)
-    faults = [
-        F.MoveSurface(start=0, which="support_surface", delta=BRACE_SURFACE),
-        F.Push(start=ACTIVE_FROM + 150, duration=None, force=(60.0, 0.0, 0.0)),
-        F.RemoveSurface(start=ACTIVE_FROM + 300, which="support_surface"),
-    ]
-    r = run(4.0, controller=lean, faults=faults)
-    removed = ACTIVE_FROM + 300
-    braced = [rec for rec in r.records if ACTIVE_FROM + 250 <= rec.tick < removed]
-    assert braced and all(rec.mode == "active" for rec in braced)  # leaning, not falling
-    assert r.backend.truth is not None
-    crossed, _ = _oracle(r, kin)
-    assert crossed is not None and crossed > removed
-    assert r.first_mode("damping") == crossed
+@pytest.mark.slow
+def test_removing_the_support_surface_under_a_braced_robot(kin):
+    """The model-based SHS controller leans on the support panel, which then disappears. Each
+    reaction comes in the tick its threshold is crossed (judged here from the recorded states):
+    a joint driven past its limit in the stumble -> soft stop; a fall -> damping."""
+    from shs_runtime.eval.experiments import make_controller
+
+    ctrl, foot, ready = make_controller("bracing", "T1")
+    t_braced = RunnerConfig().ramp_duration + RunnerConfig().hold_duration + ready  # ~9.4 s
+    removed = round((t_braced + 0.6) * 200)
+    r = run(
+        12.0,
+        controller=ctrl,
+        sim=SimConfig(initial_base_xy=foot),
+        config=RunnerConfig(),
+        faults=[
+            fx.RemoveSurface(start=removed, which="support_surface"),
+            fx.Push(start=removed, duration=None, body="torso_link", force=(60.0, 0.0, 0.0)),  # still leaning
+        ],
+    )
+    before = [rec for rec in r.records if removed - 100 <= rec.tick < removed]
+    assert before and all(rec.mode == "active" and rec.safety_level in ("ok", "warn") for rec in before)
+    lim = SafetyConfig().joint_limits.hard_tolerance
+    desc = r.runner.desc
+    beyond = r.first(lambda rec: float(np.minimum(rec.state.q - desc.q_lower, desc.q_upper - rec.state.q).min()) < -lim)
+    crossed, what = _oracle(r, kin)
+    assert crossed is not None and crossed > removed, "the robot did not fall"
+    assert r.first_mode("damping") == crossed, f"{what} crossed at {crossed}"
+    if beyond is not None and beyond < crossed:
+        assert r.first_event("joint_limits", "soft_stop").tick == beyond == r.first_mode("soft_stop")
 
 
 # -- row: joint position beyond limit - margin -> clamp targets; beyond the hard limit -> soft stop
 def test_a_joint_beyond_its_hard_limit_soft_stops_and_the_robot_stays_up():
     onset = ACTIVE_FROM + 50
     r = run(
-        3.5,
+        4.5,
         controller=StubController(),
-        faults=[F.SetField(start=onset, duration=5, name="q", index=25, value=2.09 + 0.1)],
+        faults=[fx.SetField(start=onset, duration=5, name="q", index=25, value=2.09 + 0.1)],
     )
     e = r.first_event("joint_limits", "soft_stop")
     assert e.tick == onset and e.values["joint"] == "right_elbow_joint"
     assert r.first_mode("soft_stop") == onset
-    assert r.modes() == ["ramp", "hold", "active", "soft_stop", "hold"]  # latched: no re-activation
+    # Release (the controller lets go for 1 s), blend (2 s), then hold: latched, no re-activation.
+    assert r.modes() == ["ramp", "hold", "active", "soft_stop", "hold"]
+    assert r.first_mode("hold") is not None and r.records[-1].mode == "hold"
     assert not r.summary.fell
 
 
 def test_an_absurd_joint_reading_damps():
-    r = run(1.0, faults=[F.SetField(start=120, duration=1, name="q", index=3, value=5.0)])
+    r = run(1.0, faults=[fx.SetField(start=120, duration=1, name="q", index=3, value=5.0)])
     assert r.first_event("joint_limits", "damp").tick == 120 == r.first_mode("damping")
 
 
@@ -137,7 +152,9 @@ def test_the_ramp_takes_2_s_and_has_no_step_in_commanded_torque():
 
 def test_ramp_into_active_and_soft_stop_have_no_torque_step():
     onset = ACTIVE_FROM + 50
-    r = run(3.5, controller=StubController(), faults=[F.SetField(start=onset, duration=5, name="q", index=25, value=2.2)])
+    r = run(
+        3.5, controller=StubController(), faults=[fx.SetField(start=onset, duration=5, name="q", index=25, value=2.2)]
+    )
     effort = r.runner.desc.effort_limit
     # Exclude the five ticks whose elbow reading was falsified (the driver would see that q).
     recs = [rec for rec in r.records if not onset <= rec.tick < onset + 6]

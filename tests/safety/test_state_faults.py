@@ -3,12 +3,13 @@ non-unit quaternion in the state. Injected into the real runner + sim in lockste
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
-from hal.sim import faults as F
+from hal.sim import faults as fx
 
 from ._harness import ACTIVE_FROM, StubController, is_damping, run
 
@@ -18,7 +19,7 @@ STALE = 4  # SafetyConfig.state.stale_ticks
 
 # -- row: no fresh state for > ~20 ms (4 PD ticks) -> damping, latched --------------------
 def test_no_fresh_state_damps_after_4_ticks_and_latches():
-    r = run(1.2, faults=[F.DropFrames(start=S, duration=30)])
+    r = run(1.2, faults=[fx.DropFrames(start=S, duration=30)])
     damp = r.first_mode("damping")
     assert damp is not None
     # Ticks S..S+3 are 1..4 ticks without a fresh frame (warn from 2); tick S+4 is the 5th.
@@ -34,7 +35,7 @@ def test_no_fresh_state_damps_after_4_ticks_and_latches():
 
 
 def test_a_short_dropout_warns_but_does_not_damp():
-    r = run(1.0, faults=[F.DropFrames(start=S, duration=STALE)])
+    r = run(1.0, faults=[fx.DropFrames(start=S, duration=STALE)])
     assert r.first_mode("damping") is None
     assert r.first_event("state_fresh", "warn").tick == S + 1
     assert r.summary.safety["frames"]["dropped"] == STALE
@@ -43,35 +44,35 @@ def test_a_short_dropout_warns_but_does_not_damp():
 
 # -- row: tick frozen, repeated or going backwards -> drop the frame, count it; persistent -> stale
 def test_frozen_tick_frames_are_dropped_and_persistent_ones_end_in_damping():
-    r = run(1.2, faults=[F.FreezeTick(start=S, duration=None)])
+    r = run(1.2, faults=[fx.FreezeTick(start=S, duration=None)])
     st = r.summary.safety["frames"]
     assert st["repeated_tick"] > 0 and st["accepted"] == S
     # The controller and the watchdogs keep the last accepted frame (the data is not used).
-    assert all(rec.state.tick == (S - 1) * 5 for rec in r.records if S <= rec.tick)
+    assert all(rec.state.tick == (S - 1) * 5 for rec in r.records if rec.tick >= S)
     assert not any(rec.frame_ok for rec in r.records if rec.tick >= S)
     assert r.first_mode("damping") - S == STALE
 
 
 def test_backwards_frames_are_dropped_and_counted():
-    r = run(1.0, faults=[F.DelayFrames(start=S, duration=10, lag=3)])
+    r = run(1.0, faults=[fx.DelayFrames(start=S, duration=10, lag=3)])
     st = r.summary.safety["frames"]
     # Onset: frames from 3, 2 and 1 ticks ago: two go backwards, one is the last frame again.
     assert st["backwards"] == 2 and st["no_new_frame"] == 1
     assert r.first_mode("damping") is None and not r.summary.faults
     # Ticks never went backwards for the controller.
     ticks = [rec.state.tick for rec in r.records]
-    assert all(b >= a for a, b in zip(ticks, ticks[1:], strict=False))
+    assert all(b >= a for a, b in itertools.pairwise(ticks))
 
 
 def test_shuffled_frames_are_dropped_one_by_one_without_damping():
-    r = run(1.0, faults=[F.ShuffleFrames(start=S, duration=40)])
+    r = run(1.0, faults=[fx.ShuffleFrames(start=S, duration=40)])
     assert r.summary.safety["frames"]["backwards"] == 20
     assert r.first_mode("damping") is None
 
 
 def test_a_tick_that_went_backwards_for_good_ends_in_stale_damping():
     # The robot's counter restarted (a reboot): every later frame is older than the last one.
-    r = run(1.0, faults=[F.SetField(start=S, duration=None, name="tick", value=0)])
+    r = run(1.0, faults=[fx.SetField(start=S, duration=None, name="tick", value=0)])
     assert r.summary.safety["frames"]["repeated_tick"] + r.summary.safety["frames"]["backwards"] > 0
     assert r.first_mode("damping") - S == STALE
 
@@ -93,7 +94,7 @@ def test_a_tick_that_went_backwards_for_good_ends_in_stale_damping():
 def test_broken_state_skips_the_controller_and_damps_in_the_same_tick(name, index, value):
     onset = ACTIVE_FROM + 21  # in ACTIVE, one tick after a control tick
     ctrl = StubController()
-    r = run(1.2, controller=ctrl, faults=[F.SetField(start=onset, duration=1, name=name, index=index, value=value)])
+    r = run(1.2, controller=ctrl, faults=[fx.SetField(start=onset, duration=1, name=name, index=index, value=value)])
     damp = r.first_mode("damping")
     assert damp == onset, f"{name}: damping at {damp}"
     e = r.first_event("state_finite", "damp")
@@ -110,7 +111,7 @@ def test_broken_state_skips_the_controller_and_damps_in_the_same_tick(name, inde
 
 def test_a_non_finite_state_never_poisons_the_filters():
     """After a NaN frame the torque window and the heat model are still finite."""
-    r = run(1.0, faults=[F.SetField(start=S, duration=1, name="tau_est", value=math.nan)])
+    r = run(1.0, faults=[fx.SetField(start=S, duration=1, name="tau_est", value=math.nan)])
     torque = next(w for w in r.runner.supervisor.watchdogs if w.name == "torque")
     temp = next(w for w in r.runner.supervisor.watchdogs if w.name == "temperature")
     assert np.all(np.isfinite(torque.util))  # type: ignore[attr-defined]
