@@ -35,6 +35,7 @@ from tqdm import tqdm  # noqa: E402
 
 from shs_runtime.trso.regions import (  # noqa: E402
     REGION_FORMAT,
+    FeetConfig,
     ForceLevels,
     PlaneConfig,
     RectangleConfig,
@@ -42,6 +43,9 @@ from shs_runtime.trso.regions import (  # noqa: E402
     SampleConfig,
     save_region,
 )
+
+#: Largest foot-midpoint distance behind the support surface [m] (T1: 0.50 - (-0.21)).
+MAX_SUPPORT_REACH = 0.71
 
 
 def random_region(rng: np.random.Generator, name: str) -> RegionFile:
@@ -64,6 +68,9 @@ def random_region(rng: np.random.Generator, name: str) -> RegionFile:
         samples=SampleConfig(grid=(2, 2), include_centre=True, forces=ForceLevels(min=0.0, max=f_max, count=6)),
         support_surface=PlaneConfig(point=s_centre, normal=normal),
         support_region=RectangleConfig(centre=s_centre, size=s_size),
+        # As the bundled T1-T3: the feet no farther than MAX_SUPPORT_REACH behind the support
+        # surface, so the supporting hand can be reached with the CoM over the feet (approach).
+        feet=FeetConfig(position_bounds_x=(round(d_sup - MAX_SUPPORT_REACH, 3), 0.25)),
     )
 
 

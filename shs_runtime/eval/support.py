@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -146,9 +147,37 @@ def trso_reference(region: TaskRegion) -> BracingReference | None:
     )
 
 
+#: The bundled Generic (medoid) reference: `shs-trso generic` over a training-style set of 30
+#: regions from `tools/generate_regions.py --count 30 --seed 0` (see docs/experiments.md).
+GENERIC_FILE = Path(__file__).resolve().parents[1] / "trso" / "data" / "generic_support.yaml"
+
+
+def generic_reference(foot_midpoint: tuple[float, float], path: Path | None = None) -> BracingReference | None:
+    """The Generic reference (the training set's medoid) for a robot standing at `foot_midpoint`
+    (the task's set-up), or None when no Generic file is bundled.
+
+    The medoid's posture and its supporting-hand contact point relative to its own feet are
+    used unchanged in the task's {H}: the controller projects that point onto the calibrated
+    support plane, so only its in-plane position and the body posture come from the medoid.
+    """
+    from shs_runtime.trso.generic import GenericReference
+
+    p = path or GENERIC_FILE
+    if not p.is_file():
+        return None
+    g = GenericReference.load(p)
+    return BracingReference(
+        name=f"generic (medoid {g.medoid})",
+        q_support=np.asarray(g.posture, dtype=float),
+        support_point_H=np.asarray(g.support_point_H, dtype=float),
+        foot_midpoint_world=foot_midpoint,
+        k_star=np.asarray(g.k_star, dtype=float),
+    )
+
+
 #: Which support configurations `support_reference` uses: "trso" (bundled TRSO solutions,
-#: falling back to the built-in design when a region has none; the default) or "builtin" (the
-#: least-squares design above, kept for comparison).
+#: and the bundled Generic medoid, falling back to the built-in design when a region has none;
+#: the default) or "builtin" (the least-squares designs above, kept for comparison).
 SUPPORT_SOURCE = {"value": "trso"}
 
 
@@ -159,10 +188,15 @@ def support_reference(region: TaskRegion, variant: str = "shs") -> BracingRefere
     set-up is the region's); the Generic variant brings its own body/supporting-arm posture and
     contact point, expressed in that {H}.
     """
-    if variant == "shs" and SUPPORT_SOURCE["value"] == "trso":
-        ref = trso_reference(region)
-        if ref is not None:
-            return ref
+    if SUPPORT_SOURCE["value"] == "trso":
+        if variant == "shs":
+            ref = trso_reference(region)
+            if ref is not None:
+                return ref
+        elif variant == "generic":
+            gen = generic_reference(support_reference(region, "shs").foot_midpoint_world)
+            if gen is not None:
+                return gen
     q_task, b_task = _designed(region_targets(region))
     if variant == "shs":
         q, b, sp = q_task, b_task, np.asarray(region.support.centre, dtype=float)
