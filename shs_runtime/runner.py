@@ -112,10 +112,11 @@ class RunnerConfig:
     """Wall clock: the longest the submitting tick waits for the controller [s]."""
     lockstep_stall_s: float = 1.0
     """Lockstep: wall time after which a controller step counts as stalled [s]."""
-    lockstep_overruns: bool = True
-    """Lockstep: a controller step slower than the budget is late by its duration in simulated
-    time and counts as an overrun, as on the robot. False ignores wall time in lockstep (runs
-    stay bit-for-bit reproducible on an overloaded machine; stalls are still detected)."""
+    lockstep_overruns: bool = False
+    """Lockstep: charge a controller step slower than the budget in simulated time (late by its
+    duration, counted as an overrun, as on the robot): for drills and tests. Off by default, so
+    lockstep runs stay bit-for-bit reproducible on a loaded machine; stalls are always detected,
+    and with a wall clock (robot, real-time sim) overruns always count."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def validate(self, source: str) -> None:

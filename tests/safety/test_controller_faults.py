@@ -149,11 +149,15 @@ class SlowController(StubController):
         return out
 
 
+TIMED = dataclasses.replace(FAST, lockstep_overruns=True)
+"""Lockstep with controller time charged in simulated time (the drill; off by default)."""
+
+
 def test_k_controller_overruns_in_a_row_soft_stop_exactly_on_time(monkeypatch):
     clock = FakeClock()
     monkeypatch.setattr(executor_mod, "_clock", clock)
     ctrl = SlowController(clock, cost=0.025, at=3)  # 25 ms per step from the 3rd call
-    r = run(3.5, controller=ctrl)
+    r = run(3.5, controller=ctrl, config=TIMED)
     c3 = CONTROL[2]  # 158: first slow step; ready 5 ticks later (25 ms); overrun seen at +4 (20 ms)
     warn = r.first_event("timing", "warn")
     assert warn.tick == c3 + 4 and warn.values["overruns_in_row"] == 1
@@ -173,7 +177,7 @@ def test_k_controller_overruns_in_a_row_soft_stop_exactly_on_time(monkeypatch):
 def test_a_controller_that_sleeps_past_its_budget_soft_stops():
     """The literal drill: the stub really sleeps 22 ms per step (lockstep charges the time)."""
     ctrl = StubController("sleep", at=1, sleep_s=0.022)
-    r = run(3.0, controller=ctrl)
+    r = run(3.0, controller=ctrl, config=TIMED)
     stop = r.first_event("timing", "soft_stop")
     assert stop.values["overruns_in_row"] == K
     assert r.first_mode("soft_stop") == stop.tick
@@ -181,9 +185,9 @@ def test_a_controller_that_sleeps_past_its_budget_soft_stops():
     assert r.first_mode("damping") is None and not r.summary.fell
 
 
-def test_overruns_in_lockstep_can_be_ignored_for_reproducible_evaluation():
+def test_by_default_lockstep_ignores_controller_wall_time_for_reproducible_runs():
     ctrl = StubController("sleep", at=1, sleep_s=0.022)
-    r = run(1.5, controller=ctrl, config=dataclasses.replace(FAST, lockstep_overruns=False))
+    r = run(1.5, controller=ctrl)
     assert r.summary.final_mode == "active" and not r.events("timing")
 
 

@@ -225,6 +225,7 @@ def test_a_braced_soft_stop_withdraws_the_working_arm_first(monkeypatch):
     r = run(
         6.5,
         controller=ctrl,
+        config=dataclasses.replace(FAST, lockstep_overruns=True),
         faults=[fx.MoveSurface(start=0, which="support_surface", delta=BRACE_SURFACE)],
     )
     t0 = r.first_mode("soft_stop")
