@@ -222,9 +222,14 @@ class BracingConfig:
     ankles_kp_scale: float = 10.0
     waist_kp_scale: float = 4.0
     support_arm_kp_scale: float = 2.0
-    working_arm_kp_scale: float = 4.0
+    working_arm_kp_scale: float = 8.0
     """Working arm: stiff tangentially (tracking through friction); the normal direction has no
     position stiffness (the IK target follows the measured hand)."""
+    working_wrist_kp_scale: float | None = 1.0
+    """Working wrist pitch/yaw (the 5 Nm motors) stiffness multiple; None: as the working arm.
+    Soft: while the hand sticks the IK's wrist error would otherwise command 15-20 Nm (clamped
+    at 5 Nm) and trip the torque watchdog; the wrist carries its friction moment by the
+    feedforward, and the shoulder and elbow (8x) push the hand along."""
     kd_scale: float = 2.0
     """Damping multiple on top of sqrt(kp scale)."""
     t_approach: float = 2.5
@@ -261,8 +266,9 @@ class BracingConfig:
     """Smallest supporting normal force kept while braced [N]."""
     zmp_ref: tuple[float, float] = (0.0, 0.0)
     """ZMP target relative to the foot midpoint [m]."""
-    task_mu: float = 0.45
-    """Friction feedforward along the commanded motion: tangential force task_mu x f_n."""
+    task_mu: float = 0.6
+    """Friction feedforward along the commanded motion: tangential force task_mu x f_n (the
+    default scene's nominal task-surface friction)."""
     friction_speed: float = 0.02
     """Commanded speed at which the friction feedforward reaches full size [m/s]."""
     force_rate: float = 80.0
@@ -321,7 +327,8 @@ class BracingConfig:
             elif n.startswith("waist"):
                 scale[i] = self.waist_kp_scale
             elif n.startswith(working_side):
-                scale[i] = self.working_arm_kp_scale
+                wrist = ("wrist_pitch" in n or "wrist_yaw" in n) and self.working_wrist_kp_scale is not None
+                scale[i] = self.working_wrist_kp_scale if wrist else self.working_arm_kp_scale  # type: ignore[assignment]
             else:
                 scale[i] = self.support_arm_kp_scale
         return desc.reference_kp * scale, desc.reference_kd * np.sqrt(scale) * self.kd_scale
