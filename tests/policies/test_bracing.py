@@ -34,7 +34,13 @@ def test_config_validation_names_the_key() -> None:
 @pytest.mark.slow
 def test_braced_robot_holds_40n_at_the_centre_for_5s() -> None:
     spec = TrialSpec(
-        experiment="exp1", controller="bracing", position="C", levels=(0.0, 40.0, 40.0, 40.0), hold=2.5, settle=0.0, seed=3
+        experiment="exp1",
+        controller="bracing",
+        position="C",
+        levels=(0.0, 40.0, 40.0, 40.0),
+        hold=2.5,
+        settle=0.0,
+        seed=3,
     )
     d = run_trial(spec)
     assert not d.fell
@@ -54,4 +60,15 @@ def test_figure_eight_at_25n_keeps_contact() -> None:
     d = run_trial(TrialSpec(experiment="exp2", controller="bracing", force=25.0, seed=4, cycles=4))
     assert not d.fell
     assert d.metrics["has_window"]
-    assert d.metrics["contact_fraction"] > 0.6
+    # Contact throughout the steady-state window W (cycles 2-4), in the sense of the paper's
+    # sim criterion: the stable-contact window never ends, i.e. contact is never lost for more
+    # than 0.1 s (stick-slip makes the hand hop for a few ticks at a time).
+    m = d.in_window(d.windows[0])
+    c, t = d.contact[m], d.t[m]
+    lost = np.flatnonzero(~c)
+    longest, run = 0.0, 0
+    for k in range(len(lost)):
+        run = run + 1 if k > 0 and lost[k] == lost[k - 1] + 1 else 1
+        longest = max(longest, run * float(np.median(np.diff(t))))
+    assert longest <= 0.1, f"contact lost for {longest:.2f} s"
+    assert d.metrics["contact_fraction"] > 0.8
