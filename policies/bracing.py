@@ -328,7 +328,7 @@ class BracingConfig:
                 scale[i] = self.waist_kp_scale
             elif n.startswith(working_side):
                 wrist = ("wrist_pitch" in n or "wrist_yaw" in n) and self.working_wrist_kp_scale is not None
-                scale[i] = self.working_wrist_kp_scale if wrist else self.working_arm_kp_scale  # type: ignore[assignment]
+                scale[i] = self.working_wrist_kp_scale if wrist else self.working_arm_kp_scale
             else:
                 scale[i] = self.support_arm_kp_scale
         return desc.reference_kp * scale, desc.reference_kd * np.sqrt(scale) * self.kd_scale
