@@ -294,6 +294,8 @@ class BridgeProcess:
         proc = self.proc
         if proc is None:
             return None
+        if proc.stdout is None or proc.stdout.closed:
+            return proc.returncode  # stopped already
         if proc.poll() is None:
             with contextlib.suppress(BrokenPipeError, OSError):
                 self.send("quit")
