@@ -256,7 +256,7 @@ class BracingConfig:
     """Working hand IK target behind the surface while pressing [m]."""
     normal_floor: float = 0.02
     """The normal IK target never goes farther than this behind the calibrated surface [m]."""
-    lean_bow: float = 0.02
+    lean_bow: float = 0.04
     """Centre of mass ahead of the foot midpoint in the bow posture [m]."""
     bow_waist_weight: float = 0.5
     """Weight of the bow's waist pitch staying at the support configuration's [1/rad]."""
@@ -264,8 +264,15 @@ class BracingConfig:
     """Friction used to bound the tangential supporting force (below the surface's)."""
     support_min_normal: float = 8.0
     """Smallest supporting normal force kept while braced [N]."""
-    zmp_ref: tuple[float, float] = (0.0, 0.0)
-    """ZMP target relative to the foot midpoint [m]."""
+    zmp_ref: tuple[float, float] = (0.04, 0.0)
+    """ZMP target relative to the foot midpoint [m]. 4 cm forward (5 cm inside the toe edge):
+    it lowers the supporting-hand force at low task forces (~80 N at 0 N with the ZMP at the
+    midpoint), which otherwise keeps the supporting elbow at ~0.5 of its limit and trips the
+    thermal watchdog's derate while waiting for commands. Faded out linearly with the applied
+    force, to zero at `zmp_ref_fade`: at high forces the supporting hand's normal force is small
+    already and its friction capacity is needed (T1's upper-right corner at 80 N)."""
+    zmp_ref_fade: float = 60.0
+    """Applied force at which the forward ZMP shift is gone [N]."""
     task_mu: float = 0.6
     """Friction feedforward along the commanded motion: tangential force task_mu x f_n (the
     default scene's nominal task-surface friction)."""
@@ -303,6 +310,7 @@ class BracingConfig:
             "t_release",
             "t_return",
             "force_rate",
+            "zmp_ref_fade",
         ):
             v = getattr(self, key)
             require(v > 0, "must be > 0", source=source, key=key, found=v)
@@ -502,7 +510,14 @@ class BracingController:
         q_ready = self.q_final.copy()
         q_ready[w.idx] = self._solve_arm_ik(w, qp, self.q_final[w.idx], target, -self.cal.task_normal_H, iters=30)
         self.q_ready = q_ready
-        self.q_bow = self._solve_bow(q_ready)
+        # The bow's body is solved with the supporting hand on the surface (so TOUCH only has
+        # to extend the arm to a point it can reach), then the arm alone retracts it by
+        # `approach_gap` for the approach.
+        q_touch = self._solve_bow(q_ready, gap=0.0)
+        qp_t = place_flat(self.kin, q_touch)
+        target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), cfg.approach_gap)
+        self.q_bow = q_touch.copy()
+        self.q_bow[s.idx] = self._solve_arm_ik(s, qp_t, q_touch[s.idx], target, -self.cal.support_normal_H, iters=30)
         place_flat(self.kin, self.q_bow)
         self.bow_support_tip = self.kin.data.oMf[s.tip_id].translation.copy()
 
@@ -525,12 +540,12 @@ class BracingController:
             posture_weight=cfg.ik_posture_weight,
         )
 
-    def _solve_bow(self, q_ready: FloatArray) -> FloatArray:
-        """A posture with the supporting hand `approach_gap` off its contact point and the CoM
+    def _solve_bow(self, q_ready: FloatArray, gap: float) -> FloatArray:
+        """A posture with the supporting hand `gap` off its contact point and the CoM
         `lean_bow` ahead of the foot midpoint (feet flat): reachable without support."""
         cfg = self.cfg
         s = self.arms[self.support_side]
-        target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), cfg.approach_gap)
+        target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), gap)
         axis = -self.cal.support_normal_H
         j = self.desc.joint_index
         legs = [
@@ -777,7 +792,7 @@ class BracingController:
             speed = float(np.linalg.norm(v_t))
             if speed > 1e-6:
                 f_on_hand = f_on_hand - cfg.task_mu * self.force * min(speed / cfg.friction_speed, 1.0) * v_t / speed
-        zmp_ref = np.asarray(cfg.zmp_ref, dtype=float)
+        zmp_ref = np.asarray(cfg.zmp_ref, dtype=float) * max(0.0, 1.0 - self.force / cfg.zmp_ref_fade)
         st: BracedStaticsResult = solve_braced_statics(
             self.kin,
             qp,

@@ -44,8 +44,8 @@ from shs_runtime.trso.regions import (  # noqa: E402
     save_region,
 )
 
-#: Largest foot-midpoint distance behind the support surface [m] (T1: 0.50 - (-0.21)).
-MAX_SUPPORT_REACH = 0.71
+#: Largest foot-midpoint distance behind the support surface [m] (T1: 0.50 - (-0.15)).
+MAX_SUPPORT_REACH = 0.65
 
 
 def random_region(rng: np.random.Generator, name: str) -> RegionFile:

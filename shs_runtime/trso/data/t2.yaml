@@ -30,5 +30,5 @@ feet:
   rectangle_x: [-0.09, 0.09]
   rectangle_y: [-0.145, 0.145]
   nominal_position: [0.0, 0.0]
-  position_bounds_x: [-0.21, 0.25]   # >= -0.21: the approach (bow) must reach the support point with the CoM over the feet
+  position_bounds_x: [-0.15, 0.25]   # >= -0.15: the approach (bow) reaches the support point with the CoM over the feet and the waist below 0.4 of its limit
   position_bounds_y: [-0.30, 0.30]
