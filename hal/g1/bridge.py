@@ -10,7 +10,8 @@ the tick keeps advancing. This is what the G1 backend's hardware-in-the-loop tes
 
 Test control on stdin, one command a line: `remote BUTTON...` (press those buttons; `remote`
 alone releases), `corrupt N` (the next N frames carry a wrong CRC; -1 forever, 0 stops),
-`quit`. It prints `ready` once its DDS entities exist, and its counts on exit.
+`rogue` (create a second rt/lowcmd writer now), `quit`. It prints `ready` once its DDS entities
+exist, and its counts on exit.
 """
 
 from __future__ import annotations
@@ -30,9 +31,11 @@ from dataclasses import dataclass, field
 from typing import IO, Literal
 
 import numpy as np
+from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.qos import Policy, Qos
 from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
 
 from hal.g1.config import G1Config
 from hal.g1.crc import message_crc
@@ -125,6 +128,9 @@ class Bridge:
         self._remote = bytes(40)
         self._corrupt = 0
         self._stop = threading.Event()
+        self._rogue: DataWriter | None = None
+        self._dp: DomainParticipant | None = None
+        self._lowcmd_topic: Topic | None = None
 
     def stop(self) -> None:
         self._stop.set()
@@ -137,7 +143,9 @@ class Bridge:
         p = participant(G1Config(domain_id=cfg.domain_id, network_interface=cfg.network_interface))
         writer = DataWriter(p.dp, p.lowstate, qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1)))
         reader = DataReader(p.dp, p.lowcmd, qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(4)))
-        rogue = DataWriter(p.dp, p.lowcmd) if cfg.rogue_lowcmd_writer else None
+        self._rogue = DataWriter(p.dp, p.lowcmd) if cfg.rogue_lowcmd_writer else None
+        self._lowcmd_topic = p.lowcmd
+        self._dp = p.dp
         lines: queue.Queue[str] = queue.Queue()
         if self.control is not None:
             threading.Thread(target=_read_lines, args=(self.control, lines), name="bridge-stdin", daemon=True).start()
@@ -175,7 +183,7 @@ class Bridge:
                     if delay < -0.1:
                         next_t = time.perf_counter()  # far behind: resynchronise, don't sprint
         finally:
-            delete(rogue)
+            delete(self._rogue)
             delete(reader)
             delete(writer)
             sim.close()
@@ -210,6 +218,9 @@ class Bridge:
             self._stop.set()
         elif words[0] == "remote":
             self._remote = encode_remote(words[1:])
+        elif words[0] == "rogue":
+            if self._rogue is None and self._dp is not None and self._lowcmd_topic is not None:
+                self._rogue = DataWriter(self._dp, self._lowcmd_topic)
         elif words[0] == "corrupt" and len(words) == 2:
             self._corrupt = int(words[1])
         else:

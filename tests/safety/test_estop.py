@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import socket
 import threading
 import time
@@ -215,6 +214,35 @@ def test_zenoh_estop_is_off_by_default():
     assert ZenohEStopConfig().enabled is False
 
 
-@pytest.mark.skipif(os.name != "posix", reason="signals")
-def test_g1_remote_estop_is_not_available_yet():
-    pytest.skip("G1 remote e-stop: LowState.wireless_remote, needs the G1 (DDS) backend")
+@pytest.mark.slow
+def test_g1_remote_estop_damps_within_one_tick_of_receipt():
+    """The G1 remote: the bridge presses `select` in LowState.wireless_remote; the G1 backend's
+    receive thread triggers the e-stop at receipt; the runner damps at the next tick."""
+    from ._g1 import bridge, run_g1
+
+    received: list[int] = []
+
+    class Attach:
+        """Binds the remote e-stop to the runner, recording the runner tick at receipt."""
+
+        def bind(self, runner):
+            def trigger(source: str) -> None:
+                received.append(runner.tick)
+                runner.estop.trigger(source)
+
+            runner.backend.attach_estop(trigger)
+
+        def publish(self, record):
+            pass
+
+        def close(self):
+            pass
+
+    with bridge() as b:
+        r = run_g1(2.5, inline=[Attach(), At(300, lambda runner: b.send("remote select"))])
+    assert len(received) == 1 and received[0] >= 300
+    damp = r.first_mode("damping")
+    assert damp is not None and 0 <= damp - received[0] <= 1
+    ev = r.summary.faults[0]
+    assert ev["watchdog"] == "estop" and "g1 remote: select" in ev["reason"], r.summary.faults
+    assert all(is_damping(rec.command) for rec in r.records if rec.tick >= damp)
