@@ -5,6 +5,7 @@
     shs-run --backend sim --config my_run.yaml         # sim/runner settings from YAML
     shs-run --backend sim --safety-config safety.yaml  # safety thresholds from YAML
     shs-run --backend sim --estop-zenoh                # e-stop on any message on shs/control/estop
+    shs-run --backend g1 --network-interface eth0      # the robot (debug mode, domain 0); see docs/g1_backend.md
 
 The CLI is thin: it parses arguments into a `RunConfig`, builds the backend, controller and
 runner, runs, prints the summary and exits non-zero on a fault or an error.
@@ -23,6 +24,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from hal.backend import Backend
+from hal.g1.config import G1Config
 from hal.sim.backend import SimBackend, SimConfig
 from policies.controller import Controller
 from policies.dual_policy import SupportReference
@@ -51,6 +54,8 @@ class RunConfig:
     duration: float = 10.0
     """Run time after start [s] (ramp and hold included)."""
     sim: SimConfig = field(default_factory=SimConfig)
+    g1: G1Config = field(default_factory=G1Config)
+    """The G1 over DDS (backend g1): domain, interface, expected robot type, timeouts."""
     runner: RunnerConfig = field(default_factory=RunnerConfig)
     viewer: bool = False
     """Open the interactive MuJoCo viewer (sim only, needs a display; implies real time)."""
@@ -82,6 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", action="store_true", help="sim: open the MuJoCo viewer (needs a display)")
     p.add_argument("--seed", type=int, help="sim: noise seed")
     p.add_argument("--quiet", action="store_true", help="print only errors")
+    g = p.add_argument_group("g1")
+    g.add_argument("--network-interface", metavar="IF", help="g1: interface facing the robot (eth0; lo for a bridge)")
+    g.add_argument("--domain-id", type=int, metavar="N", help="g1: DDS domain (default 0, the robot's)")
     s = p.add_argument_group("safety")
     s.add_argument("--safety-config", type=Path, help="YAML file of safety thresholds (safety/default_safety.yaml)")
     s.add_argument("--no-keyboard", action="store_true", help="do not read e-stop / reset keys from the terminal")
@@ -118,7 +126,13 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         sim = replace(sim, realtime=True)
     if args.seed is not None:
         sim = replace(sim, seed=args.seed)
-    return _safety_args(replace(cfg, sim=sim, viewer=cfg.viewer or args.viewer), args)
+    g1 = cfg.g1
+    if args.network_interface is not None:
+        g1 = replace(g1, network_interface=args.network_interface)
+    if args.domain_id is not None:
+        g1 = replace(g1, domain_id=args.domain_id)
+    g1.validate("argument")
+    return _safety_args(replace(cfg, sim=sim, g1=g1, viewer=cfg.viewer or args.viewer), args)
 
 
 def _safety_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
@@ -142,11 +156,17 @@ def _safety_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
     return replace(cfg, runner=runner, estop=replace(estop, zenoh=z))
 
 
-def make_backend(cfg: RunConfig) -> SimBackend:
+def make_backend(cfg: RunConfig) -> Backend:
     if cfg.backend == "sim":
         return SimBackend(cfg.sim)
+    if cfg.backend == "g1":
+        if cfg.viewer:
+            raise ConfigError("the viewer needs --backend sim", source="argument", key="--viewer")
+        from hal.g1.backend import G1Backend  # DDS is loaded only when asked for
+
+        return G1Backend(cfg.g1)
     raise NotAvailableError(
-        f"backend '{cfg.backend}' is not available yet in this build; available now: sim"
+        f"backend '{cfg.backend}' is not available yet in this build; available now: sim, g1"
     )
 
 
@@ -266,6 +286,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = resolve_config(args)
         job = None
+        if cfg.controller == "bracing" and cfg.backend != "sim":
+            if args.controller is not None:
+                raise ConfigError("the bracing main job runs in the sim only", source="argument",
+                                  key="--controller", expected="hold or policy with --backend " + cfg.backend)
+            cfg = replace(cfg, controller="hold")  # on hardware the default is: ramp, then hold
         if cfg.controller == "bracing":
             from shs_runtime.eval.experiments import MainJob
 
@@ -276,9 +301,10 @@ def main(argv: list[str] | None = None) -> int:
         runner = Runner(backend, controller=controller, task=task, config=cfg.runner,
                         working_side=cfg.sim.scene.working_side,
                         sinks=[] if args.quiet else [EventPrinter()],
-                        inline_sinks=[job.sink(backend)] if job is not None else ())
+                        inline_sinks=[job.sink(backend)] if isinstance(backend, SimBackend) and job is not None else ())
         viewer = None
         if cfg.viewer:
+            assert isinstance(backend, SimBackend)
             backend.open()
             viewer = _attach_viewer(backend)
             runner_sinks_viewer(runner, viewer, backend)
@@ -310,6 +336,9 @@ def _run_with_estops(runner: Runner, cfg: RunConfig, *, quiet: bool) -> RunSumma
         if cfg.estop.zenoh.enabled:
             zenoh_estop = ZenohEStop(runner.estop, cfg.estop.zenoh)
             zenoh_estop.start()
+        attach = getattr(runner.backend, "attach_estop", None)  # the G1 remote's e-stop buttons
+        if attach is not None:
+            attach(runner.estop.trigger)
         return runner.run(cfg.duration)
     finally:
         if keyboard is not None:

@@ -22,9 +22,23 @@ def test_sim_run_writes_summary_json(tmp_path, capsys):
     assert "tick compute p50" in text and "faults       none" in text
 
 
-def test_g1_backend_is_not_available_yet(capsys):
-    assert main(["--backend", "g1", "--duration", "1"]) == 2
-    assert "not available yet" in capsys.readouterr().err
+def test_g1_backend_without_a_robot_fails_clearly(tmp_path, capsys):
+    from hal.g1.bridge import loopback_test_domain
+
+    domain = loopback_test_domain()  # the test run's DDS domain: nothing publishes rt/lowstate now
+    cfg = tmp_path / "g1.yaml"
+    cfg.write_text("g1:\n  connect_timeout_s: 1.0\n  discovery_wait_s: 0.0\n")
+    argv = ["--backend", "g1", "--network-interface", "lo", "--domain-id", str(domain), "--config", str(cfg)]
+    assert main([*argv, "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"no rt/lowstate received on domain {domain}, interface lo within 1 s" in err
+
+
+def test_g1_backend_arguments_are_validated(capsys):
+    assert main(["--backend", "g1", "--domain-id", "300"]) == 2
+    assert "domain_id" in capsys.readouterr().err
+    assert main(["--backend", "g1", "--controller", "bracing"]) == 2
+    assert "--controller" in capsys.readouterr().err
 
 
 def test_unknown_backend_lists_choices(capsys):
