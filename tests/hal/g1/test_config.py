@@ -1,0 +1,91 @@
+"""G1 configuration, the DDS XML, the one-participant rule and the bridge's conversions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hal.g1.backend import G1Backend, to_robot_state
+from hal.g1.bridge import command_from, loopback_test_domain, lowstate_from
+from hal.g1.config import G1Config
+from hal.g1.crc import message_crc
+from hal.g1.messages import LOWCMD, LOWSTATE
+from hal.g1.remote import encode_remote
+from hal.g1.transport import cyclone_xml, participant
+from hal.types import JointCommand, RobotState
+from shs_runtime.config import from_dict
+from shs_runtime.errors import BackendError, ConfigError
+
+
+def test_defaults_are_the_robot():
+    c = G1Config()
+    assert c.domain_id == 0 and c.expected_mode_machine == 5 and c.remote_estop_buttons == ("select",)
+    caps = G1Backend(c).capabilities
+    assert caps.name == "g1" and not caps.is_simulated and not caps.supports_lockstep and not caps.has_wrench
+
+
+@pytest.mark.parametrize(
+    ("data", "key", "text"),
+    [
+        ({"expected_mode_machine": 6}, "expected_mode_machine", "5 (29-DoF rev 1.0) or 0 (simulator)"),
+        ({"domain_id": 233}, "domain_id", "[0, 232]"),
+        ({"remote_estop_buttons": ["panic"]}, "remote_estop_buttons", "panic"),
+        ({"connect_timeout_s": 0}, "connect_timeout_s", "> 0"),
+        ({"has_wrench": True}, "has_wrench", "F/T"),
+        ({"interface": "eth0"}, "interface", "network_interface"),
+    ],
+)
+def test_yaml_errors_name_the_key(data, key, text):
+    with pytest.raises(ConfigError) as exc:
+        from_dict(G1Config, data, source="run.yaml", prefix="g1.")
+    assert f"g1.{key}" in str(exc.value) and text in str(exc.value) and "run.yaml" in str(exc.value)
+
+
+def test_cyclone_xml_selects_the_interface():
+    assert cyclone_xml(None) is None
+    lo = cyclone_xml("lo")
+    assert lo is not None and '<NetworkInterface name="lo"/>' in lo
+    assert "<AllowMulticast>false</AllowMulticast>" in lo and '<Peer address="127.0.0.1"/>' in lo
+    eth = cyclone_xml("eth0")
+    assert eth is not None and "eth0" in eth and "Peer" not in eth and "AllowMulticast" not in eth
+    peers = cyclone_xml("eth0", ("192.168.123.161",))
+    assert peers is not None and '<Peer address="192.168.123.161"/>' in peers
+
+
+def test_one_participant_per_process():
+    cfg = G1Config(domain_id=loopback_test_domain(), network_interface="lo")
+    p = participant(cfg)
+    assert participant(cfg) is p
+    with pytest.raises(BackendError, match=r"one participant per process.*g1.domain_id"):
+        participant(G1Config(domain_id=(cfg.domain_id + 1) % 200, network_interface="lo"))
+
+
+def test_bridge_conversions_round_trip():
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=29)
+    state = RobotState(
+        stamp=1.0, tick=0, q=q, dq=rng.normal(size=29), tau_est=rng.normal(size=29),
+        temperature=np.full((29, 2), 41.0), imu_quat=[1.0, 0.0, 0.0, 0.0], imu_gyro=[0.1, 0.2, 0.3],
+        imu_acc=[0.0, 0.0, 9.81], motor_error=np.arange(29, dtype=np.uint32),
+    )  # fmt: skip
+    msg = lowstate_from(state, tick=1234, mode_machine=0, remote=encode_remote(["A"]))
+    msg[0]["crc"] = message_crc(msg.view(np.uint8))
+    back = LOWSTATE.decode(LOWSTATE.encode(msg))
+    assert int(back["crc"]) == message_crc(LOWSTATE.to_c_bytes(back))
+    s = to_robot_state(back, 2.0)
+    assert s.tick == 1234 and s.stamp == 2.0
+    np.testing.assert_allclose(s.q, q, atol=1e-6)
+    np.testing.assert_array_equal(s.temperature, 41.0)
+    np.testing.assert_array_equal(s.motor_error, np.arange(29))
+    assert back["wireless_remote"][3] == 1
+
+    cmd = JointCommand(q=q, dq=np.zeros(29), kp=np.full(29, 40.0), kd=np.full(29, 2.0), tau_ff=np.ones(29),
+                       enable=np.arange(29) % 2 == 0)  # fmt: skip
+    c = LOWCMD.zeros()
+    mc = c["motor_cmd"]
+    mc["mode"][:29], mc["q"][:29], mc["kp"][:29] = cmd.enable, cmd.q, cmd.kp
+    mc["kd"][:29], mc["tau"][:29] = cmd.kd, cmd.tau_ff
+    back_cmd = command_from(c)
+    np.testing.assert_array_equal(back_cmd.enable, cmd.enable)
+    np.testing.assert_allclose(back_cmd.q, q, atol=1e-6)
+    assert back_cmd.kp[0] == 40.0 and back_cmd.tau_ff[5] == 1.0
