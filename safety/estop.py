@@ -2,7 +2,8 @@
 
 Both only call `EStop.trigger(source)` from their own thread; the supervisor latches damping at
 the next PD tick, and only an operator reset releases it. (The G1 remote's buttons arrive in
-`LowState.wireless_remote`; its e-stop belongs to the G1 backend, which does not exist yet.)
+`LowState.wireless_remote`; its e-stop is `hal.g1.remote.RemoteEStop`, attached with
+`G1Backend.attach_estop(estop.trigger)`, which calls `trigger` from the backend's receive thread.)
 """
 
 from __future__ import annotations
