@@ -320,9 +320,16 @@ class G1Backend:
         if tick <= self._last_tick:
             self._stale += 1
             return
+        mm = int(msg["mode_machine"])
+        if self._first.is_set() and mm != self.mode_machine and self._error is None:
+            self._error = ModeMachineError(
+                f"g1: the robot type changed on {self.config.where}: LowState reported "
+                f"{mode_machine_name(self.mode_machine or 0)}, now {mode_machine_name(mm)}"
+            )
+            return
         self._last_tick = tick
         self._accepted += 1
-        self.mode_machine = int(msg["mode_machine"])
+        self.mode_machine = mm
         self._latest = (msg, stamp)
         self._first.set()
         raw = bytes(msg["wireless_remote"])
