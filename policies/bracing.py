@@ -269,13 +269,18 @@ class BracingConfig:
     it lowers the supporting-hand force at low task forces (~80 N at 0 N with the ZMP at the
     midpoint), which otherwise keeps the supporting elbow at ~0.5 of its limit and trips the
     thermal watchdog's derate while waiting for commands. Faded out linearly with the applied
-    force, to zero at `zmp_ref_fade`: at high forces the supporting hand's normal force is small
+    force, to zero at `zmp_ref_fade` (30 N; a slower fade tipped the figure-eight at 55 N
+    during its fast force ramp): at high forces the supporting hand's normal force is small
     already and its friction capacity is needed (T1's upper-right corner at 80 N)."""
-    zmp_ref_fade: float = 60.0
+    zmp_ref_fade: float = 30.0
     """Applied force at which the forward ZMP shift is gone [N]."""
     task_mu: float = 0.6
     """Friction feedforward along the commanded motion: tangential force task_mu x f_n (the
     default scene's nominal task-surface friction)."""
+    friction_ff_max: float = 15.0
+    """Cap of the friction feedforward [N]: more lateral push tips the braced robot sideways
+    (55 N at mu 0.6 would need 33 N at ~1 m height: the ZMP moves 0.1 m to the side) and
+    overloads the 5 Nm working wrist (0.13-0.14 Nm per N of tangential force)."""
     friction_speed: float = 0.02
     """Commanded speed at which the friction feedforward reaches full size [m/s]."""
     force_rate: float = 80.0
@@ -791,7 +796,8 @@ class BracingController:
             v_t = v_cmd - (v_cmd @ n_t) * n_t
             speed = float(np.linalg.norm(v_t))
             if speed > 1e-6:
-                f_on_hand = f_on_hand - cfg.task_mu * self.force * min(speed / cfg.friction_speed, 1.0) * v_t / speed
+                f_t = min(cfg.task_mu * self.force, cfg.friction_ff_max) * min(speed / cfg.friction_speed, 1.0)
+                f_on_hand = f_on_hand - f_t * v_t / speed
         zmp_ref = np.asarray(cfg.zmp_ref, dtype=float) * max(0.0, 1.0 - self.force / cfg.zmp_ref_fade)
         st: BracedStaticsResult = solve_braced_statics(
             self.kin,
