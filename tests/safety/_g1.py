@@ -3,6 +3,7 @@ bridge (`python -m hal.g1.bridge`) in a subprocess, with every tick recorded."""
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -49,7 +50,11 @@ def run_g1(duration: float, inline: Sequence[Sink] = (), config: G1Config = SIM)
         bind = getattr(s, "bind", None)
         if bind is not None:
             bind(runner)
-    summary = runner.run(duration, handle_signals=False)
+    try:
+        summary = runner.run(duration, handle_signals=False)
+    finally:
+        left = [t.name for t in threading.enumerate() if t.name.startswith("g1-")]
+        assert not left, f"threads left running: {left}"
     return G1Run(runner, backend, summary, list(records.records))
 
 
