@@ -89,3 +89,29 @@ def test_bridge_conversions_round_trip():
     np.testing.assert_array_equal(back_cmd.enable, cmd.enable)
     np.testing.assert_allclose(back_cmd.q, q, atol=1e-6)
     assert back_cmd.kp[0] == 40.0 and back_cmd.tau_ff[5] == 1.0
+
+
+def test_write_packs_pr_mode_machine_enable_and_crc(monkeypatch):
+    """What `write` puts on the wire (the DDS write itself replaced by a capture)."""
+    import hal.g1.backend as b
+    from hal.backend import Lifecycle
+
+    sent: list[bytes] = []
+    monkeypatch.setattr(b, "write_raw", lambda writer, data: sent.append(data))
+    backend = G1Backend(G1Config())
+    backend._lifecycle = Lifecycle.ACTIVE  # as after a successful open() and activate()
+    backend._writer = object()  # type: ignore[assignment]
+    backend.mode_machine = 5
+    enable = np.arange(29) % 3 != 0
+    cmd = JointCommand(q=np.linspace(-1, 1, 29), dq=np.zeros(29), kp=np.full(29, 60.0), kd=np.full(29, 1.5),
+                       tau_ff=np.full(29, -0.5), enable=enable)  # fmt: skip
+    backend.write(cmd)
+    msg = LOWCMD.decode(sent[0])
+    assert int(msg["mode_pr"]) == 0 and int(msg["mode_machine"]) == 5
+    assert int(msg["crc"]) == message_crc(LOWCMD.to_c_bytes(msg))
+    mc = msg["motor_cmd"]
+    np.testing.assert_array_equal(mc["mode"][:29], enable.astype(np.uint8))
+    np.testing.assert_array_equal(mc["mode"][29:], 0)
+    np.testing.assert_allclose(mc["q"][:29], cmd.q, atol=1e-6)
+    assert (mc["kp"][:29] == 60.0).all() and (mc["kd"][:29] == 1.5).all() and (mc["tau"][:29] == -0.5).all()
+    assert (mc["kp"][29:] == 0).all()
