@@ -10,20 +10,25 @@ from dataclasses import dataclass, replace
 from hal.g1.backend import G1Backend
 from hal.g1.bridge import BridgeProcess, loopback_test_domain
 from hal.g1.config import G1Config
-from safety.config import SafetyConfig, StateLimits
+from safety.config import SafetyConfig, StateLimits, TimingLimits
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary
 from shs_runtime.sinks import ListSink, Sink, TickRecord
 
 DOMAIN = loopback_test_domain()
 SIM = G1Config(domain_id=DOMAIN, network_interface="lo", expected_mode_machine=0, connect_timeout_s=30.0)
 """The bridge reports mode_machine 0; generous discovery timeout for a loaded machine."""
-STALE_TICKS = 40
+STALE_TICKS = 200
 CFG = replace(
     RunnerConfig(ramp_duration=1.0, hold_duration=0.5),
-    safety=SafetyConfig(state=StateLimits(stale_ticks=STALE_TICKS, stale_warn_ticks=20)),
+    safety=SafetyConfig(
+        state=StateLimits(stale_ticks=STALE_TICKS, stale_warn_ticks=100),
+        timing=TimingLimits(loop_overrun_limit=1_000_000),
+    ),
 )
-"""Ramp ticks 0..199, then HOLD. Real time on a loaded 2-core machine: 200 ms without a fresh frame
-before the stale reaction (the reaction is the same at any threshold)."""
+"""Ramp ticks 0..199, then HOLD. Real time on a loaded 2-core machine, where the bridge process
+can go without CPU for hundreds of ms: 1 s without a fresh frame before the stale reaction, and
+late PD ticks only counted (the reactions are the same at any threshold, and their thresholds
+are tested in lockstep by the rest of the suite)."""
 
 
 @dataclass

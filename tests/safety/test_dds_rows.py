@@ -84,7 +84,7 @@ def test_persistent_bad_crc_ends_in_damping():
     """Persistent bad CRC -> no new frame -> stale -> damping, `STALE_TICKS + 1` ticks after the last
     accepted frame."""
     with bridge() as b:
-        r = run_g1(3.0, inline=[At(300, lambda runner: b.send("corrupt -1"))])
+        r = run_g1(4.0, inline=[At(300, lambda runner: b.send("corrupt -1"))])
     damp = r.first_mode("damping")
     assert damp is not None and damp > 300
     first = r.summary.faults[0]

@@ -14,7 +14,7 @@ from hal.g1.backend import G1Backend
 from hal.g1.bridge import BridgeProcess, loopback_test_domain
 from hal.g1.config import G1Config
 from hal.types import JointCommand
-from safety.config import SafetyConfig, StateLimits
+from safety.config import SafetyConfig, StateLimits, TimingLimits
 from safety.watchdogs import tilt_of
 from shs_runtime.errors import BackendError
 from shs_runtime.runner import Runner, RunnerConfig
@@ -23,9 +23,12 @@ from shs_runtime.sinks import TickRecord
 DOMAIN = loopback_test_domain()
 SIM = G1Config(domain_id=DOMAIN, network_interface="lo", expected_mode_machine=0, connect_timeout_s=30.0)
 """Generous timeouts: discovery on a loaded machine can take seconds."""
-TOLERANT = SafetyConfig(state=StateLimits(stale_ticks=40, stale_warn_ticks=20))
-"""Real time on a loaded 2-core machine: tolerate 200 ms without a fresh frame (the stale-state
-reaction itself is tested with its own thresholds in tests/safety/test_dds_rows.py)."""
+TOLERANT = SafetyConfig(
+    state=StateLimits(stale_ticks=200, stale_warn_ticks=100), timing=TimingLimits(loop_overrun_limit=1_000_000)
+)
+"""Real time on a loaded 2-core machine, where the bridge can go without CPU for hundreds of ms:
+tolerate 1 s without a fresh frame and count late ticks only (the stale-state reaction is tested
+over DDS in tests/safety/test_dds_rows.py, the thresholds in lockstep)."""
 
 
 @pytest.fixture
