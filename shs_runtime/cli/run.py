@@ -314,11 +314,16 @@ def main(argv: list[str] | None = None) -> int:
     except ShsError as exc:
         print(f"shs-run: error: {exc}", file=sys.stderr)
         return 2
+    g1_frames = getattr(backend, "frames", None)  # the G1 backend's CRC / tick drop counts
+    if g1_frames is not None:
+        summary.safety.setdefault("frames", {})["backend"] = g1_frames.as_dict()
     if args.summary_json is not None:
         args.summary_json.parent.mkdir(parents=True, exist_ok=True)
         args.summary_json.write_text(json.dumps(summary.as_dict(), indent=2, default=str) + "\n")
     if not args.quiet:
         print(format_summary(summary))
+        if g1_frames is not None:
+            print("  g1 frames    " + ", ".join(f"{k} {v}" for k, v in g1_frames.as_dict().items()))
         if job is not None:
             print(job.format(job.result(fell=summary.fell)))
     failed = summary.fell or bool(summary.faults) or summary.error is not None
