@@ -68,9 +68,11 @@ def test_tilt_alone_damps_in_the_tick_it_passes_1_rad(kin):
 
 @pytest.mark.slow
 def test_removing_the_support_surface_under_a_braced_robot(kin):
-    """The model-based SHS controller leans on the support panel, which then disappears. Each
-    reaction comes in the tick its threshold is crossed (judged here from the recorded states):
-    a joint driven past its limit in the stumble -> soft stop; a fall -> damping."""
+    """The model-based SHS controller leans on the support panel, which then disappears while
+    the body is shoved towards it (with TRSO's T1 stance, 0.65 m from the panels, losing the
+    panel alone is caught by the stance). Each reaction comes in the tick its threshold is
+    crossed (judged here from the recorded states): a joint driven past its limit in the stumble
+    -> soft stop; a fall -> damping."""
     from shs_runtime.eval.experiments import make_controller
 
     ctrl, foot, ready = make_controller("bracing", "T1")
@@ -83,7 +85,7 @@ def test_removing_the_support_surface_under_a_braced_robot(kin):
         config=RunnerConfig(),
         faults=[
             fx.RemoveSurface(start=removed, which="support_surface"),
-            fx.Push(start=removed, duration=None, body="torso_link", force=(60.0, 0.0, 0.0)),  # still leaning
+            fx.Push(start=removed, duration=None, body="torso_link", force=(150.0, 0.0, 0.0)),  # shoved on
         ],
     )
     before = [rec for rec in r.records if removed - 100 <= rec.tick < removed]
