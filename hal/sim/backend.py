@@ -131,6 +131,7 @@ class SimBackend:
         self._history: collections.deque[RobotState] = collections.deque(maxlen=self.config.latency_ticks + 1)
         self._cmd: JointCommand | None = None
         self._gains = (np.full(NUM_JOINTS, np.nan), np.full(NUM_JOINTS, np.nan))
+        self._applied: JointCommand | None = None
         self._tick_ms = 0
         self._n_ticks = 0
         self._n_sub = round(self.config.pd_period / self.config.scene.timestep)
@@ -271,6 +272,7 @@ class SimBackend:
         self._tick_ms = 0
         self._n_ticks = 0
         self._cmd = None
+        self._applied = None  # mj_resetData zeroed ctrl: re-apply the next command
         self._history.clear()
         self.thermal.reset()
         self.faults.on_tick(0)
@@ -343,6 +345,9 @@ class SimBackend:
         m, d = self.model, self.data
         assert m is not None and d is not None
         cmd = self._cmd
+        if cmd is not None and cmd is self._applied:
+            return  # the same (immutable) command as last tick: gains and ctrl are in place
+        self._applied = cmd
         if cmd is None:
             # No command: motors unpowered (zero torque), as a G1 in passive mode.
             kp = kd = np.zeros(NUM_JOINTS)
