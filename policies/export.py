@@ -106,9 +106,7 @@ def mlp_to_onnx(
         [helper.make_tensor_value_info(output_name, dtype, [batch, n_out])],
         initializer=inits,
     )
-    model = helper.make_model(
-        graph, opset_imports=[helper.make_opsetid("", opset)], producer_name="shs-runtime"
-    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)], producer_name="shs-runtime")
     model.ir_version = 8
     onnx.checker.check_model(model)
     return model
@@ -214,8 +212,7 @@ def default_manifest(
     for actor, joints in (("body", body), ("arm", arm)):
         nm = norms.get(actor, (np.zeros(OBS_SIZE), np.ones(OBS_SIZE)))
         normalizer: dict[str, Any] = (
-            {"kind": "baked"} if nm is None
-            else {"kind": "mean_std", "mean": _floats(nm[0]), "std": _floats(nm[1])}
+            {"kind": "baked"} if nm is None else {"kind": "mean_std", "mean": _floats(nm[0]), "std": _floats(nm[1])}
         )
         actors[actor] = {
             "file": f"{actor}.onnx",
@@ -307,5 +304,28 @@ def make_synthetic_bundle(
         )
         for actor, dim in ACTOR_DIMS.items()
     }
-    return write_bundle(directory, manifest, models, embed_contract=embed_contract,
-                        write_manifest=write_manifest)
+    return write_bundle(directory, manifest, models, embed_contract=embed_contract, write_manifest=write_manifest)
+
+
+def make_nan_on_upright_bundle(directory: str | Path) -> Path:
+    """A fault-drill bundle whose arm actor outputs sqrt(projected gravity z).
+
+    Finite on the loader's zero-observation warm-up, NaN as soon as the robot stands upright
+    (g_z = -1): a real ONNX graph that exercises the non-finite-action path end to end.
+    """
+    from policies.observation import SLICES
+
+    W = np.zeros((OBS_SIZE, 7), np.float32)
+    W[SLICES["projected_gravity"].offset + 2, :] = 1.0
+    graph = helper.make_graph(
+        [helper.make_node("MatMul", ["obs", "W"], ["z"]), helper.make_node("Sqrt", ["z"], ["actions"])],
+        "nan_actor",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", OBS_SIZE])],
+        [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", 7])],
+        initializer=[numpy_helper.from_array(W, "W")],
+    )
+    arm = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    arm.ir_version = 8
+    onnx.checker.check_model(arm)
+    body = mlp_to_onnx(random_mlp(np.random.default_rng(0), OBS_SIZE, 22, (8,), out_gain=0.0))
+    return write_bundle(directory, default_manifest(), {"arm": arm, "body": body})

@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
-import onnx
 import pytest
-from onnx import TensorProto, helper, numpy_helper
 
 from hal.types import RobotState
 from policies.bundle import PolicyOutputError, load_bundle
 from policies.controller import Controller, ControllerContext, TaskCommand
 from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference, SurfaceCalibration
-from policies.export import default_manifest, mlp_to_onnx, random_mlp, write_bundle
+from policies.export import default_manifest, make_nan_on_upright_bundle, mlp_to_onnx, random_mlp, write_bundle
 from policies.observation import SLICES
 from policies.task import SceneSurfaces, check_runtime_match, policy_for_scene
 from shs_runtime.errors import ConfigError
@@ -51,8 +48,9 @@ def test_constant_actions_map_by_name_into_motor_order(tmp_path, desc):
     a_arm = np.linspace(-0.5, 0.5, 7)
     a_body = np.linspace(-1.0, 1.0, 22)
     obs_order = list(reversed(desc.joint_names))
-    path = constant_bundle(tmp_path / "b", a_arm, a_body, observation_joint_names=obs_order,
-                           action_scale=0.2, action_clip=0.8)
+    path = constant_bundle(
+        tmp_path / "b", a_arm, a_body, observation_joint_names=obs_order, action_scale=0.2, action_clip=0.8
+    )
     bundle = load_bundle(path)
     c = DualPolicyController(bundle)
     st = _state(desc)
@@ -69,7 +67,7 @@ def test_constant_actions_map_by_name_into_motor_order(tmp_path, desc):
     np.testing.assert_allclose(t.tau_ff, 0.0)
     # a_{t-1} is fed back: the next observation carries the (clipped) action
     c.step(st, None)
-    np.testing.assert_allclose(c.observation[SLICES["prev_action"].offset:][:29], a, atol=1e-6)
+    np.testing.assert_allclose(c.observation[SLICES["prev_action"].offset :][:29], a, atol=1e-6)
     # q - q0 uses the observation order
     np.testing.assert_allclose(c.builder.slice("joint_pos_rel"), 0.0, atol=1e-12)
 
@@ -127,26 +125,8 @@ def test_normaliser_is_applied_per_actor(tmp_path, desc):
     np.testing.assert_allclose(c.arm.input[0], c.observation, rtol=1e-6, atol=1e-6)
 
 
-def _nan_on_tilt_bundle(directory: Path) -> Path:
-    """Arm actor: sqrt(projected gravity z): finite at the zero (warm-up) observation, NaN upright."""
-    W = np.zeros((143, 7), np.float32)
-    W[SLICES["projected_gravity"].offset + 2, :] = 1.0
-    graph = helper.make_graph(
-        [helper.make_node("MatMul", ["obs", "W"], ["z"]), helper.make_node("Sqrt", ["z"], ["actions"])],
-        "nan_actor",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 143])],
-        [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", 7])],
-        initializer=[numpy_helper.from_array(W, "W")],
-    )
-    arm = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    arm.ir_version = 8
-    onnx.checker.check_model(arm)
-    body = mlp_to_onnx(random_mlp(np.random.default_rng(0), 143, 22, (8,), out_gain=0.0))
-    return write_bundle(directory, default_manifest(), {"arm": arm, "body": body})
-
-
 def test_non_finite_action_raises_naming_the_file(tmp_path, desc):
-    c = DualPolicyController(load_bundle(_nan_on_tilt_bundle(tmp_path / "b")))
+    c = DualPolicyController(load_bundle(make_nan_on_upright_bundle(tmp_path / "b")))
     c.reset(_state(desc), CTX)
     with pytest.raises(PolicyOutputError, match=r"arm\.onnx: non-finite action for right_shoulder_pitch_joint"):
         c.step(_state(desc), None)
@@ -176,9 +156,14 @@ def test_runtime_match_is_checked_before_motion(synthetic_bundle):
 
 def test_policy_for_scene_builds_task_and_calibration(synthetic_bundle):
     # The robot stands at x = 1 facing -x; the panels at x = 0.5 face it (+x normals).
-    scene = SceneSurfaces(task_center=(0.5, -0.2, 1.0), task_normal=(1.0, 0.0, 0.0),
-                          support_center=(0.5, 0.35, 1.0), support_normal=(1.0, 0.0, 0.0),
-                          start_xy=(1.0, 0.0), start_yaw=math.pi)
+    scene = SceneSurfaces(
+        task_center=(0.5, -0.2, 1.0),
+        task_normal=(1.0, 0.0, 0.0),
+        support_center=(0.5, 0.35, 1.0),
+        support_normal=(1.0, 0.0, 0.0),
+        start_xy=(1.0, 0.0),
+        start_yaw=math.pi,
+    )
     c, task = policy_for_scene(synthetic_bundle, scene, working_side="right", control_dt=0.02, pd_period=0.005)
     np.testing.assert_allclose(task.p_hand_H, (0.5, 0.2, 1.0), atol=1e-12)  # ahead, to the right
     np.testing.assert_allclose(task.normal_H, (-1.0, 0.0, 0.0), atol=1e-12)
@@ -187,8 +172,13 @@ def test_policy_for_scene_builds_task_and_calibration(synthetic_bundle):
     np.testing.assert_allclose(cal.n_S_H, (-1.0, 0.0, 0.0), atol=1e-12)
     cmd = task(1.0)
     assert cmd.force == 15.0 and cmd.t == 1.0
-    behind = SceneSurfaces(task_center=(0.5, -0.2, 1.0), task_normal=(-1.0, 0.0, 0.0),
-                           support_center=(0.5, 0.35, 1.0), support_normal=(-1.0, 0.0, 0.0), start_xy=(1.0, 0.0))
+    behind = SceneSurfaces(
+        task_center=(0.5, -0.2, 1.0),
+        task_normal=(-1.0, 0.0, 0.0),
+        support_center=(0.5, 0.35, 1.0),
+        support_normal=(-1.0, 0.0, 0.0),
+        start_xy=(1.0, 0.0),
+    )
     with pytest.raises(ConfigError, match="behind the support surface"):
         policy_for_scene(synthetic_bundle, behind, working_side="right", control_dt=0.02, pd_period=0.005)
 

@@ -4,7 +4,6 @@ targets expire (stalled controller); a controller that raises. Real runner + sim
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +11,7 @@ import pytest
 import shs_runtime.executor as executor_mod
 from hal.sim.backend import SimConfig
 from policies.controller import JointTargets
+from policies.export import make_nan_on_upright_bundle
 from shs_runtime.runner import RunnerConfig
 
 from ._harness import ACTIVE_FROM, FAST, StubController, is_damping, run
@@ -35,31 +35,6 @@ def test_nan_targets_are_rejected_as_a_whole_and_damp_in_the_same_tick():
     assert all(c.is_finite() for c in r.written)
 
 
-def _nan_onnx_bundle(directory: Path) -> Path:
-    """A real ONNX bundle whose arm actor is sqrt(projected gravity z): finite on the loader's
-    zero-observation warm-up, NaN on the robot standing upright (gz = -1)."""
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
-    from policies.export import default_manifest, mlp_to_onnx, random_mlp, write_bundle
-    from policies.observation import SLICES
-
-    W = np.zeros((143, 7), np.float32)
-    W[SLICES["projected_gravity"].offset + 2, :] = 1.0
-    graph = helper.make_graph(
-        [helper.make_node("MatMul", ["obs", "W"], ["z"]), helper.make_node("Sqrt", ["z"], ["actions"])],
-        "nan_actor",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 143])],
-        [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", 7])],
-        initializer=[numpy_helper.from_array(W, "W")],
-    )
-    arm = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    arm.ir_version = 8
-    onnx.checker.check_model(arm)
-    body = mlp_to_onnx(random_mlp(np.random.default_rng(0), 143, 22, (8,), out_gain=0.0))
-    return write_bundle(directory, default_manifest(), {"arm": arm, "body": body})
-
-
 def test_an_onnx_policy_returning_nan_damps_at_its_first_step(tmp_path):
     from policies.task import SceneSurfaces, policy_for_scene
 
@@ -71,7 +46,7 @@ def test_an_onnx_policy_returning_nan_damps_at_its_first_step(tmp_path):
         support_normal=sc.support_surface.normal,
     )
     controller, task = policy_for_scene(
-        _nan_onnx_bundle(tmp_path / "nan"), surfaces, working_side="right", control_dt=0.02, pd_period=0.005
+        make_nan_on_upright_bundle(tmp_path / "nan"), surfaces, working_side="right", control_dt=0.02, pd_period=0.005
     )
     r = run(1.2, controller=controller, task=task)
     damp = r.first_mode("damping")
