@@ -49,9 +49,9 @@ def test_check_runs_in_sim_and_reports(synthetic_bundle, capsys):
 
 
 def test_check_flags_a_nan_policy(tmp_path, capsys):
-    from .test_dual_policy import _nan_on_tilt_bundle
+    from policies.export import make_nan_on_upright_bundle
 
-    bundle = _nan_on_tilt_bundle(tmp_path / "nan")
+    bundle = make_nan_on_upright_bundle(tmp_path / "nan")
     assert cli.main(["check", str(bundle), "--seconds", "1"]) == 1
     out = capsys.readouterr().out
     assert "PROBLEMS" in out and "non-finite" in out

@@ -8,12 +8,10 @@ from pathlib import Path
 import pytest
 
 from hal.sim.backend import SimBackend, SimConfig
-from policies.export import make_synthetic_bundle
+from policies.export import make_nan_on_upright_bundle, make_synthetic_bundle
 from policies.task import SceneSurfaces, policy_for_scene
 from shs_runtime.cli import run as shs_run
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary
-
-from .test_dual_policy import _nan_on_tilt_bundle
 
 FAST = RunnerConfig(ramp_duration=0.5, hold_duration=0.25)
 
@@ -51,7 +49,7 @@ def test_a_policy_that_cannot_balance_ends_in_an_orderly_fault(tmp_path):
 
 
 def test_a_nan_policy_is_a_controller_fault(tmp_path):
-    summary, controller = _run(_nan_on_tilt_bundle(tmp_path / "nan"), duration=1.5)
+    summary, controller = _run(make_nan_on_upright_bundle(tmp_path / "nan"), duration=1.5)
     assert summary.final_mode == "damping"
     fault = summary.faults[0]
     assert fault["watchdog"] == "controller"
