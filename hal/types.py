@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from shs_runtime.robot.description import NUM_JOINTS
+from hal.robot.description import NUM_JOINTS
 
 FloatArray = NDArray[np.float64]
 

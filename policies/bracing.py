@@ -5,7 +5,7 @@ on the task surface. Force is regulated open loop, without force feedback: every
 position target ``q* = q_ref + tau_ff / kp`` where ``tau_ff`` comes from a quasi-static
 whole-body model (gravity, the commanded working-hand force along the task normal, the
 supporting-hand force with its friction cone and a ZMP target, and the foot wrenches;
-`shs_runtime.robot.statics.solve_braced_statics`), recomputed at the measured configuration
+`hal.robot.statics.solve_braced_statics`), recomputed at the measured configuration
 every control tick. ``q_ref`` is the support configuration for the legs and waist and a
 damped-least-squares IK solution for each arm. Along each surface normal the IK target
 follows the measured hand (clamped a little behind the calibrated plane), so the position
@@ -38,13 +38,13 @@ import pinocchio as pin
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
+from hal.errors import ConfigError
+from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description, other_side
+from hal.robot.pinocchio_model import RobotKinematics
+from hal.robot.statics import BracedStaticsResult, solve_braced_statics
+from hal.schema import require
 from hal.types import RobotState
 from policies.controller import ControllerContext, JointTargets, TaskCommand
-from shs_runtime.config import require
-from shs_runtime.errors import ConfigError
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, Side, default_description, other_side
-from shs_runtime.robot.pinocchio_model import RobotKinematics
-from shs_runtime.robot.statics import BracedStaticsResult, solve_braced_statics
 
 FloatArray = NDArray[np.float64]
 

@@ -31,11 +31,11 @@ import numpy as np
 import onnx
 from numpy.typing import NDArray
 
+from hal.errors import ConfigError, ShsError
+from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
+from hal.schema import from_dict, load_yaml, to_dict
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, layout_signature
-from shs_runtime.config import from_dict, load_yaml, to_dict
-from shs_runtime.errors import ConfigError, ShsError
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
-from shs_runtime.wbkr import KeypointFrames
+from policies.wbkr import KeypointFrames
 
 FloatArray = NDArray[np.float64]
 

@@ -14,8 +14,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.robot.description import NUM_JOINTS, Side
 from hal.types import RobotState
-from shs_runtime.robot.description import NUM_JOINTS, Side
 
 FloatArray = NDArray[np.float64]
 

@@ -33,16 +33,16 @@ from onnxruntime.capi.onnxruntime_pybind11_state import (
 )
 from onnxruntime.capi.onnxruntime_pybind11_state import NotImplemented as OrtNotImplemented
 
+from hal.errors import ConfigError, ShsError
+from hal.robot.description import NUM_JOINTS, RobotDescription, default_description
+from hal.robot.pinocchio_model import RobotKinematics
+from hal.schema import require
+from hal.timing import TimingStats
 from hal.types import RobotState
 from policies.bundle import ACTOR_DIMS, OnnxSignatureError, PolicyBundle, PolicyOutputError
 from policies.controller import ControllerContext, JointTargets, TaskCommand
 from policies.observation import OBS_SIZE, ObservationBuilder
-from shs_runtime.config import require
-from shs_runtime.errors import ConfigError, ShsError
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, default_description
-from shs_runtime.robot.pinocchio_model import RobotKinematics
-from shs_runtime.timing import TimingStats
-from shs_runtime.wbkr import K_STAR_SIZE, HeadingFrame, Wbkr
+from policies.wbkr import K_STAR_SIZE, HeadingFrame, Wbkr
 
 FloatArray = NDArray[np.float64]
 _ORT_LOAD_ERRORS = (

@@ -21,6 +21,8 @@ import yaml
 from numpy.typing import NDArray
 from onnx import TensorProto, helper, numpy_helper
 
+from hal.robot.description import RobotDescription, Side, default_description
+from hal.schema import to_dict
 from policies.bundle import (
     ACTOR_DIMS,
     BUNDLE_FORMAT,
@@ -34,9 +36,7 @@ from policies.bundle import (
 )
 from policies.hold import HoldGains
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, layout_signature
-from shs_runtime.config import to_dict
-from shs_runtime.robot.description import RobotDescription, Side, default_description
-from shs_runtime.wbkr import KeypointFrames
+from policies.wbkr import KeypointFrames
 
 FloatArray = NDArray[np.float64]
 Layer = tuple[NDArray[np.floating[Any]], NDArray[np.floating[Any]]]

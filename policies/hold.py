@@ -15,12 +15,12 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from hal.robot.description import RobotDescription, default_description
+from hal.robot.pinocchio_model import RobotKinematics
+from hal.robot.statics import solve_standing_statics
+from hal.schema import require
 from hal.types import RobotState
 from policies.controller import ControllerContext, JointTargets, TaskCommand
-from shs_runtime.config import require
-from shs_runtime.robot.description import RobotDescription, default_description
-from shs_runtime.robot.pinocchio_model import RobotKinematics
-from shs_runtime.robot.statics import solve_standing_statics
 
 FloatArray = NDArray[np.float64]
 

@@ -19,6 +19,11 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from hal.errors import ConfigError
+from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
+from hal.robot.pinocchio_model import RobotKinematics
+from hal.robot.statics import solve_standing_statics
+from hal.schema import require
 from hal.types import RobotState
 from policies.bracing import (
     TIP_FRAME,
@@ -31,11 +36,6 @@ from policies.bracing import (
     yaw_of,
 )
 from policies.controller import ControllerContext, JointTargets, TaskCommand
-from shs_runtime.config import require
-from shs_runtime.errors import ConfigError
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
-from shs_runtime.robot.pinocchio_model import RobotKinematics
-from shs_runtime.robot.statics import solve_standing_statics
 
 FloatArray = NDArray[np.float64]
 

@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.robot.description import NUM_JOINTS
 from hal.types import RobotState
-from shs_runtime.robot.description import NUM_JOINTS
-from shs_runtime.wbkr import K_STAR_PARTS, K_STAR_SIZE, K_T_PARTS, K_T_SIZE, HeadingFrame, Wbkr
+from policies.wbkr import K_STAR_PARTS, K_STAR_SIZE, K_T_PARTS, K_T_SIZE, HeadingFrame, Wbkr
 
 FloatArray = NDArray[np.float64]
 

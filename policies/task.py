@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.errors import ConfigError
+from hal.robot.description import RobotDescription
+from hal.schema import require
 from policies.bundle import PolicyBundle, load_bundle
 from policies.controller import TaskCommand
 from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference, SurfaceCalibration
-from shs_runtime.config import require
-from shs_runtime.errors import ConfigError
-from shs_runtime.robot.description import RobotDescription
-from shs_runtime.wbkr import HeadingFrame
+from policies.wbkr import HeadingFrame
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]

@@ -19,8 +19,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.robot.description import RobotDescription
 from hal.types import JointCommand, RobotState
-from shs_runtime.robot.description import RobotDescription
 
 FloatArray = NDArray[np.float64]
 

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shs_runtime.config import load_config, require
+from hal.schema import load_config, require
 
 
 def _ordered(source: str, key: str, values: tuple[float, ...], strict: bool = True) -> None:

@@ -14,8 +14,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, TextIO
 
+from hal.schema import require
 from safety.supervisor import EStop
-from shs_runtime.config import require
 
 
 @dataclass(frozen=True, kw_only=True)

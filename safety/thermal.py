@@ -23,9 +23,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.errors import ConfigError
+from hal.robot.description import NUM_JOINTS, RobotDescription
 from safety.config import ThermalLimits
-from shs_runtime.errors import ConfigError
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription
 
 FloatArray = NDArray[np.float64]
 

@@ -17,11 +17,11 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.robot.description import RobotDescription, Side, default_description
 from hal.types import JointCommand, RobotState
 from safety.config import SafetyConfig
 from safety.supervisor import OK, EStop, Level, LoopStatus, Phase, Supervisor, Verdict, Watchdog
 from safety.thermal import WindingPredictor
-from shs_runtime.robot.description import RobotDescription, Side, default_description
 
 FloatArray = NDArray[np.float64]
 
@@ -217,7 +217,7 @@ class PelvisHeight:
     def __init__(self, cfg: SafetyConfig, desc: RobotDescription) -> None:
         import pinocchio as pin
 
-        from shs_runtime.robot.pinocchio_model import RobotKinematics
+        from hal.robot.pinocchio_model import RobotKinematics
 
         self.min_height = cfg.motion.min_pelvis_height
         self._pin = pin

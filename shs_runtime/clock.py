@@ -12,7 +12,7 @@ import time
 from typing import Protocol
 
 from hal.backend import LockstepBackend
-from shs_runtime.timing import TimingStats
+from hal.timing import TimingStats
 
 
 class Clock(Protocol):

@@ -38,6 +38,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.backend import Backend, Lifecycle, LockstepBackend
+from hal.errors import ShsError
+from hal.robot.description import RobotDescription, Side, default_description, other_side
+from hal.robot.pinocchio_model import RobotKinematics
+from hal.schema import require, to_dict
+from hal.timing import TimingStats
 from hal.types import JointCommand, RobotState
 from policies.controller import Controller, ControllerContext, JointTargets, TaskCommand
 from policies.hold import HoldController
@@ -48,13 +53,8 @@ from safety.reactions import DerateFilter, Gains, SoftStop, smoothstep
 from safety.supervisor import Level, Supervisor
 from safety.watchdogs import build_supervisor, tilt_of
 from shs_runtime.clock import Clock, SimClock, WallClock
-from shs_runtime.config import require, to_dict
-from shs_runtime.errors import ShsError
 from shs_runtime.executor import ControllerExecutor
-from shs_runtime.robot.description import RobotDescription, Side, default_description, other_side
-from shs_runtime.robot.pinocchio_model import RobotKinematics
 from shs_runtime.sinks import AsyncSink, Sink, TickRecord
-from shs_runtime.timing import TimingStats
 
 FloatArray = NDArray[np.float64]
 TaskFn = Callable[[float], TaskCommand | None]

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.schema import require
 from policies.controller import TaskCommand
-from shs_runtime.config import require
 
 FloatArray = NDArray[np.float64]
 
@@ -54,7 +54,7 @@ class RegionGeometry:
     def position(self, name: str) -> FloatArray:
         """Centre "C" or a corner "UL", "UR", "LL", "LR" (upper/lower, robot's left/right)."""
         if name not in POSITIONS:
-            from shs_runtime.errors import UnknownNameError
+            from hal.errors import UnknownNameError
 
             raise UnknownNameError("position", name, POSITIONS)
         if name == "C":

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from shs_runtime.robot.description import RobotDescription, default_description
-from shs_runtime.robot.pinocchio_model import RobotKinematics
+from hal.robot.description import RobotDescription, default_description
+from hal.robot.pinocchio_model import RobotKinematics
 
 
 @pytest.fixture(scope="session")

@@ -7,8 +7,8 @@ from typing import Literal
 
 import pytest
 
-from shs_runtime.config import from_dict, load_config, require, to_dict
-from shs_runtime.errors import ConfigError
+from hal.errors import ConfigError
+from hal.schema import from_dict, load_config, require, to_dict
 
 
 @dataclass(frozen=True, kw_only=True)

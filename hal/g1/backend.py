@@ -30,14 +30,14 @@ from cyclonedds.sub import DataReader
 from cyclonedds.util import duration
 
 from hal.backend import Capabilities, Lifecycle
+from hal.errors import BackendError
 from hal.g1.config import G1Config, mode_machine_name
 from hal.g1.crc import message_crc
 from hal.g1.messages import LOWCMD, LOWSTATE, LOWSTATE_DTYPE
 from hal.g1.remote import RemoteEStop, RemoteState, decode_remote
 from hal.g1.transport import LOWCMD_TOPIC, LOWSTATE_TOPIC, Participant, delete, participant, take_raw, write_raw
+from hal.robot.description import NUM_JOINTS
 from hal.types import JointCommand, RobotState
-from shs_runtime.errors import BackendError
-from shs_runtime.robot.description import NUM_JOINTS
 
 MODE_PR = 0
 """LowCmd.mode_pr: pitch/roll joint space for ankles and waist (the runtime's joint order)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hal.g1.remote import BUTTONS
-from shs_runtime.config import require
+from hal.schema import require
 
 MODE_MACHINES = {5: "29-DoF rev 1.0", 6: "29-DoF waist-locked", 4: "23-DoF", 0: "simulator"}
 """`LowState.mode_machine` values and what they mean."""

@@ -24,9 +24,9 @@ from cyclonedds.core import DDSException, InstanceState, ReadCondition, SampleSt
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.topic import Topic
 
+from hal.errors import BackendError
 from hal.g1.config import G1Config
 from hal.g1.messages import LowCmd_, LowState_
-from shs_runtime.errors import BackendError
 
 LOWSTATE_TOPIC = "rt/lowstate"
 LOWCMD_TOPIC = "rt/lowcmd"

@@ -6,7 +6,7 @@ Two timing modes, chosen by `SimConfig.realtime`:
 - real time: a physics thread advances in wall-clock time and publishes a state every PD
   period; `read` returns the latest sample without blocking, as the G1 backend does.
 
-The PD law runs inside MuJoCo (see `shs_runtime.robot.mujoco_model`) at every physics step.
+The PD law runs inside MuJoCo (see `hal.robot.mujoco_model`) at every physics step.
 """
 
 from __future__ import annotations
@@ -22,15 +22,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.backend import Capabilities, Lifecycle
+from hal.errors import BackendError
+from hal.robot.description import NUM_JOINTS, RobotDescription, default_description
+from hal.robot.mujoco_model import set_pd_gains
+from hal.schema import require
 from hal.sim.faults import FaultInjector
 from hal.sim.scene import SUPPORT_SURFACE, TASK_SURFACE, SceneConfig, build_scene
 from hal.sim.thermal import MotorThermalModel, ThermalConfig
 from hal.sim.truth import SimTruth, TruthProbe
 from hal.types import JointCommand, RobotState, Wrench
-from shs_runtime.config import require
-from shs_runtime.errors import BackendError
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, default_description
-from shs_runtime.robot.mujoco_model import set_pd_gains
 
 FloatArray = NDArray[np.float64]
 
@@ -153,6 +153,11 @@ class SimBackend:
     @property
     def lifecycle(self) -> Lifecycle:
         return self._lifecycle
+
+    @property
+    def physics_lock(self) -> threading.RLock:
+        """Held while physics steps or the model changes: hold it to read `model`/`data` from another thread."""
+        return self._lock
 
     def open(self) -> None:
         if self._lifecycle is not Lifecycle.UNCONFIGURED:

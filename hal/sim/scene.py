@@ -14,9 +14,9 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from shs_runtime.config import require
-from shs_runtime.robot.description import RobotDescription, Side
-from shs_runtime.robot.mujoco_model import ENV_CONAFFINITY, ENV_CONTYPE, build_robot_spec
+from hal.robot.description import RobotDescription, Side
+from hal.robot.mujoco_model import ENV_CONAFFINITY, ENV_CONTYPE, build_robot_spec
+from hal.schema import require
 
 Vec3 = tuple[float, float, float]
 

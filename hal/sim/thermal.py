@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from shs_runtime.config import require
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription
+from hal.robot.description import NUM_JOINTS, RobotDescription
+from hal.schema import require
 
 FloatArray = NDArray[np.float64]
 
@@ -92,7 +92,7 @@ class MotorThermalModel:
     def __init__(self, desc: RobotDescription, config: ThermalConfig, ambient: float, dt: float) -> None:
         missing = sorted({a.motor_class for a in desc.actuators} - set(config.classes))
         if missing:
-            from shs_runtime.errors import ConfigError
+            from hal.errors import ConfigError
 
             raise ConfigError(
                 f"no thermal parameters for motor class(es) {missing}",

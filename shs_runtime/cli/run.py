@@ -18,21 +18,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
 from hal.backend import Backend
+from hal.errors import ConfigError, NotAvailableError, ShsError
 from hal.g1.config import G1Config
+from hal.schema import from_dict, load_yaml
 from hal.sim.backend import SimBackend, SimConfig
+from hal.sim.viewer import SimViewer
 from policies.controller import Controller
 from policies.dual_policy import SupportReference
 from safety.config import load_safety_config
 from safety.estop import EStopConfig, KeyboardEStop, ZenohEStop
-from shs_runtime.config import from_dict, load_yaml
-from shs_runtime.errors import ConfigError, NotAvailableError, ShsError
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary, TaskFn
 from shs_runtime.sinks import TickRecord
 
@@ -273,14 +273,6 @@ class EventPrinter:
         pass
 
 
-def _attach_viewer(backend: SimBackend) -> Any:
-    if not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
-        raise NotAvailableError("--viewer needs a display (DISPLAY is not set); run headless without it")
-    import mujoco.viewer
-
-    return mujoco.viewer.launch_passive(backend.model, backend.data)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -306,8 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.viewer:
             assert isinstance(backend, SimBackend)
             backend.open()
-            viewer = _attach_viewer(backend)
-            runner_sinks_viewer(runner, viewer, backend)
+            viewer = SimViewer(backend)
         summary = _run_with_estops(runner, cfg, quiet=args.quiet)
         if viewer is not None:
             viewer.close()
@@ -350,20 +341,6 @@ def _run_with_estops(runner: Runner, cfg: RunConfig, *, quiet: bool) -> RunSumma
             keyboard.stop()
         if zenoh_estop is not None:
             zenoh_estop.close()
-
-
-def runner_sinks_viewer(runner: Runner, viewer: Any, backend: SimBackend) -> None:
-    """Sync the viewer from a background thread at ~60 Hz (never from the control loop)."""
-    import threading
-    import time
-
-    def loop() -> None:
-        while viewer.is_running() and backend.lifecycle.value != "closed":
-            with backend._lock:
-                viewer.sync()
-            time.sleep(1 / 60)
-
-    threading.Thread(target=loop, name="viewer", daemon=True).start()
 
 
 if __name__ == "__main__":

@@ -24,6 +24,9 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from hal.errors import UnknownNameError
+from hal.robot.description import default_description
+from hal.robot.pinocchio_model import RobotKinematics
 from hal.sim.backend import NoiseConfig, SimBackend, SimConfig
 from hal.sim.scene import SceneConfig
 from policies.bracing import (
@@ -36,11 +39,8 @@ from policies.bracing import (
 )
 from policies.controller import Controller, TaskCommand
 from policies.modular import ModularController
-from shs_runtime.errors import UnknownNameError
 from shs_runtime.eval import metrics as mt
 from shs_runtime.eval.support import bundled_region, support_reference, surface_calibration
-from shs_runtime.robot.description import default_description
-from shs_runtime.robot.pinocchio_model import RobotKinematics
 from shs_runtime.runner import Runner, RunnerConfig
 from shs_runtime.sinks import TickRecord
 from shs_runtime.tasks import FigureEight, RegionGeometry, StaticForceSteps, Window, world_to_H
@@ -218,10 +218,10 @@ def make_controller(
         mod = ModularController(cal)
         return mod, MODULAR_FOOT_MIDPOINT, mod.ready_time
     if name == "policy":
+        from hal.errors import ConfigError
         from policies.bundle import load_bundle
         from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
         from policies.dual_policy import SurfaceCalibration as PolicyCalibration
-        from shs_runtime.errors import ConfigError
 
         if bundle is None:
             raise ConfigError(

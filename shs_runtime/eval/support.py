@@ -16,10 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
+from hal.errors import ShsError
+from hal.robot.description import NUM_JOINTS, default_description
+from hal.robot.pinocchio_model import RobotKinematics
 from policies.bracing import BracingReference, SurfaceCalibration, add_tip_frames, place_flat
-from shs_runtime.errors import ShsError
-from shs_runtime.robot.description import NUM_JOINTS, default_description
-from shs_runtime.robot.pinocchio_model import RobotKinematics
 from shs_runtime.trso.regions import TaskRegion, load_bundled_region
 
 FloatArray = NDArray[np.float64]
@@ -212,7 +212,7 @@ def support_reference(region: TaskRegion, variant: str = "shs") -> BracingRefere
         )
         name = "generic"
     else:
-        from shs_runtime.errors import UnknownNameError
+        from hal.errors import UnknownNameError
 
         raise UnknownNameError("support variant", variant, ("shs", "generic"))
     return BracingReference(

@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from shs_runtime.errors import ConfigError, ShsError
+from hal.errors import ConfigError, ShsError
 from shs_runtime.trso.support import (
     K_STAR_NAMES,
     InvalidSupportConfigurationError,

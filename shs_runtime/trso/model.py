@@ -41,9 +41,9 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, default_description, quat_to_matrix
-from shs_runtime.robot.pinocchio_model import RobotKinematics
-from shs_runtime.wbkr import Wbkr
+from hal.robot.description import NUM_JOINTS, RobotDescription, default_description, quat_to_matrix
+from hal.robot.pinocchio_model import RobotKinematics
+from policies.wbkr import Wbkr
 
 FloatArray = NDArray[np.float64]
 Side = Literal["left", "right"]
@@ -411,7 +411,7 @@ class SupportModel:
         return {nm: d.oMf[m.getFrameId(nm)].translation.copy() for nm in names}
 
     def k_star(self, x_s: FloatArray, q_w: FloatArray) -> FloatArray:
-        """The 18-D WBKR reference k* (`shs_runtime.wbkr`, {H} from the configuration itself:
+        """The 18-D WBKR reference k* (`policies.wbkr`, {H} from the configuration itself:
         origin at the sole midpoint on the ground, pelvis yaw = 0 here) [m]."""
         return self._wbkr.reference(self.pin_q(x_s, q_w))
 

@@ -22,8 +22,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
-from shs_runtime.config import to_dict
-from shs_runtime.robot.statics import solve_standing_statics
+from hal.robot.statics import solve_standing_statics
+from hal.schema import to_dict
 from shs_runtime.trso.lm import levenberg_marquardt
 from shs_runtime.trso.model import NLOCAL, NXS, SupportModel
 from shs_runtime.trso.problem import (

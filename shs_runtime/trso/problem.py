@@ -30,7 +30,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from shs_runtime.config import require
+from hal.schema import require
 from shs_runtime.trso.model import NLOCAL, NQW, NXS, SupportModel
 from shs_runtime.trso.regions import TaskRegion
 
@@ -130,7 +130,7 @@ class Tolerances:
     """Min ground normal force as a fraction of m g (the feet must stay loaded)."""
     torque_utilisation: float = 1.0
     """Max quasi-static joint torque as a fraction of the effort limit (not an objective
-    term: checked on the solution with `shs_runtime.robot.statics`)."""
+    term: checked on the solution with `hal.robot.statics`)."""
 
 
 @dataclass(frozen=True, kw_only=True)

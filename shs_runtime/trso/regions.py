@@ -31,8 +31,8 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from shs_runtime.config import from_dict, require, to_dict
-from shs_runtime.errors import ConfigError, UnknownNameError
+from hal.errors import ConfigError, UnknownNameError
+from hal.schema import from_dict, require, to_dict
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]

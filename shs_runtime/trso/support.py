@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from shs_runtime.errors import ConfigError, ShsError, UnknownNameError
+from hal.errors import ConfigError, ShsError, UnknownNameError
 
 FloatArray = NDArray[np.float64]
 

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from hal.backend import Backend, Lifecycle, LockstepBackend
+from hal.errors import BackendError, ConfigError
+from hal.schema import from_dict
 from hal.sim.backend import NoiseConfig, SimBackend, SimConfig
 from hal.sim.scene import SceneConfig, SurfaceConfig
 from hal.types import JointCommand, RobotState
 from policies.hold import HoldController
-from shs_runtime.config import from_dict
-from shs_runtime.errors import BackendError, ConfigError
 
 
 def _hold_command(backend: SimBackend) -> JointCommand:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hal.robot.description import default_description
 from policies.bracing import BracingConfig, hand_tip, remove_yaw, smoothstep, yaw_of
 from shs_runtime.eval.experiments import TrialSpec, run_trial
-from shs_runtime.robot.description import default_description
 
 
 def test_hand_tip_is_the_distal_cap() -> None:
@@ -25,7 +25,7 @@ def test_yaw_helpers() -> None:
 
 
 def test_config_validation_names_the_key() -> None:
-    from shs_runtime.errors import ConfigError
+    from hal.errors import ConfigError
 
     with pytest.raises(ConfigError, match="force_rate"):
         BracingConfig(force_rate=0.0).validate("test")

@@ -11,6 +11,7 @@ import onnx
 import pytest
 from onnx import TensorProto
 
+from hal.errors import ConfigError
 from policies.bundle import (
     BundleError,
     BundleFileError,
@@ -24,7 +25,6 @@ from policies.bundle import (
     load_bundle,
 )
 from policies.export import make_synthetic_bundle, mlp_to_onnx, random_mlp, stamp_contract
-from shs_runtime.errors import ConfigError
 
 from .conftest import edit_manifest, read_manifest
 

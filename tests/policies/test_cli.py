@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from policies import cli
 from policies.observation import OBS_SIZE
+from shs_runtime.cli import policy as cli
 
 from .conftest import edit_manifest
 

@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from hal.errors import ConfigError
+from hal.robot.description import NUM_JOINTS
 from hal.types import RobotState
 from policies.bundle import PolicyOutputError, load_bundle
 from policies.controller import Controller, ControllerContext, TaskCommand
@@ -14,9 +16,7 @@ from policies.dual_policy import DualPolicyConfig, DualPolicyController, Support
 from policies.export import default_manifest, make_nan_on_upright_bundle, mlp_to_onnx, random_mlp, write_bundle
 from policies.observation import SLICES
 from policies.task import SceneSurfaces, check_runtime_match, policy_for_scene
-from shs_runtime.errors import ConfigError
-from shs_runtime.robot.description import NUM_JOINTS
-from shs_runtime.wbkr import reference_wbkr_from_joints
+from policies.wbkr import reference_wbkr_from_joints
 
 from .conftest import constant_bundle
 

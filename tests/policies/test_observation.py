@@ -8,6 +8,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from hal.robot.description import NUM_JOINTS
 from hal.types import RobotState
 from policies.observation import (
     LAYOUT_NAME,
@@ -19,8 +20,7 @@ from policies.observation import (
     layout_signature,
     layout_table,
 )
-from shs_runtime.robot.description import NUM_JOINTS
-from shs_runtime.wbkr import HeadingFrame, Wbkr
+from policies.wbkr import HeadingFrame, Wbkr
 
 #: The paper's order (Sec. III-D, the actor observation equation), with sizes.
 PAPER_ORDER = [

@@ -23,7 +23,7 @@ def test_sim_run_writes_summary_json(tmp_path, capsys):
 
 
 def test_g1_backend_without_a_robot_fails_clearly(tmp_path, capsys):
-    from hal.g1.bridge import loopback_test_domain
+    from shs_runtime.bridge import loopback_test_domain
 
     domain = loopback_test_domain()  # the test run's DDS domain: nothing publishes rt/lowstate now
     cfg = tmp_path / "g1.yaml"

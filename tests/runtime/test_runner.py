@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hal.robot.description import NUM_JOINTS
 from hal.sim.backend import SimBackend, SimConfig
 from hal.types import RobotState
 from policies.controller import ControllerContext, JointTargets, TaskCommand
 from policies.hold import HoldController
 from shs_runtime.clock import WallClock
-from shs_runtime.robot.description import NUM_JOINTS
 from shs_runtime.runner import Mode, PdLayer, Runner, RunnerConfig, smoothstep
 from shs_runtime.sinks import AsyncSink, ListSink, TickRecord
 

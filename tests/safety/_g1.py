@@ -1,5 +1,5 @@
 """Shared by the DDS rows: the real runner with the G1 backend over loopback DDS, against the sim
-bridge (`python -m hal.g1.bridge`) in a subprocess, with every tick recorded."""
+bridge (`python -m shs_runtime.bridge`) in a subprocess, with every tick recorded."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 from hal.g1.backend import G1Backend
-from hal.g1.bridge import BridgeProcess, loopback_test_domain
 from hal.g1.config import G1Config
 from safety.config import SafetyConfig, StateLimits, TimingLimits
+from shs_runtime.bridge import BridgeProcess, loopback_test_domain
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary
 from shs_runtime.sinks import ListSink, Sink, TickRecord
 

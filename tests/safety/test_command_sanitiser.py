@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from hal.robot.description import NUM_JOINTS, default_description
 from policies.controller import JointTargets
 from safety.command import CommandSanitiser
-from shs_runtime.robot.description import NUM_JOINTS, default_description
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")  # inf - inf in the inputs, on purpose
 

@@ -8,10 +8,10 @@ import dataclasses
 import pytest
 import yaml
 
+from hal.errors import ConfigError
+from hal.schema import to_dict
 from safety.config import DEFAULT_YAML, SafetyConfig, load_safety_config
 from shs_runtime.cli.run import main
-from shs_runtime.config import to_dict
-from shs_runtime.errors import ConfigError
 
 
 def test_the_shipped_yaml_lists_every_default():
@@ -49,8 +49,8 @@ def test_bad_safety_files_name_the_file_and_the_key(tmp_path, text, key, message
 
 
 def test_a_heat_model_without_a_motor_class_is_refused_before_motion():
+    from hal.robot.description import default_description
     from safety.thermal import WindingPredictor
-    from shs_runtime.robot.description import default_description
 
     cfg = dataclasses.replace(SafetyConfig().thermal, model={})
     with pytest.raises(ConfigError, match="5020"):

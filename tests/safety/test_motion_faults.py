@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from hal.robot.description import NUM_JOINTS
+from hal.robot.pinocchio_model import RobotKinematics
 from hal.sim import faults as fx
 from hal.sim.backend import SimConfig
 from safety.config import SafetyConfig
-from shs_runtime.robot.description import NUM_JOINTS
-from shs_runtime.robot.pinocchio_model import RobotKinematics
 from shs_runtime.runner import RunnerConfig
 
 from ._harness import ACTIVE_FROM, StubController, commanded_torque, is_damping, run, tilt

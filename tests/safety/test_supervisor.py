@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
+from hal.robot.description import NUM_JOINTS, default_description
 from hal.sim import faults as fx
 from hal.sim.backend import SimBackend, SimConfig
 from hal.sim.thermal import MotorThermalModel, ThermalConfig
 from hal.types import RobotState
 from safety.supervisor import OK, EStop, Level, Phase, Supervisor, Verdict
 from safety.watchdogs import build_supervisor
-from shs_runtime.robot.description import NUM_JOINTS, default_description
 
 
 def _state(tick: int = 5, **kw: object) -> RobotState:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import yaml
 
-from shs_runtime.trso.cli import EXIT_FAILED, EXIT_INPUT, EXIT_OK, main
+from shs_runtime.cli.trso import EXIT_FAILED, EXIT_INPUT, EXIT_OK, main
 from shs_runtime.trso.regions import bundled_region_path
 from shs_runtime.trso.support import SupportConfiguration, load_bundled_configuration
 

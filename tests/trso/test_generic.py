@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shs_runtime.errors import ConfigError, ShsError
+from hal.errors import ConfigError, ShsError
 from shs_runtime.trso.generic import GenericReference, compute_generic, load_configurations, medoid_index, normalise
 from shs_runtime.trso.support import load_bundled_configuration
 

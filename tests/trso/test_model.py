@@ -7,8 +7,8 @@ import pinocchio as pin
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from policies.wbkr import reference_wbkr
 from shs_runtime.trso.model import NQW, NXS, SupportModel, push_axis
-from shs_runtime.wbkr import reference_wbkr
 
 
 def _random_x(model: SupportModel, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

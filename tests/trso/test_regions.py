@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from shs_runtime.errors import ConfigError
+from hal.errors import ConfigError
 from shs_runtime.trso.regions import bundled_region_path, load_bundled_region, load_region, region_from_dict
 
 

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from hal.backend import Backend, Lifecycle
+from hal.errors import BackendError
 from hal.g1.backend import G1Backend
-from hal.g1.bridge import BridgeProcess, loopback_test_domain
 from hal.g1.config import G1Config
 from hal.types import JointCommand
 from safety.config import SafetyConfig, StateLimits, TimingLimits
 from safety.watchdogs import tilt_of
-from shs_runtime.errors import BackendError
+from shs_runtime.bridge import BridgeProcess, loopback_test_domain
 from shs_runtime.runner import Runner, RunnerConfig
 from shs_runtime.sinks import TickRecord
 

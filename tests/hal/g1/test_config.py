@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hal.errors import BackendError, ConfigError
 from hal.g1.backend import G1Backend, to_robot_state
-from hal.g1.bridge import command_from, loopback_test_domain, lowstate_from
 from hal.g1.config import G1Config
 from hal.g1.crc import message_crc
 from hal.g1.messages import LOWCMD, LOWSTATE
 from hal.g1.remote import encode_remote
 from hal.g1.transport import cyclone_xml, participant
+from hal.schema import from_dict
 from hal.types import JointCommand, RobotState
-from shs_runtime.config import from_dict
-from shs_runtime.errors import BackendError, ConfigError
+from shs_runtime.bridge import command_from, loopback_test_domain, lowstate_from
 
 
 def test_defaults_are_the_robot():

@@ -19,8 +19,8 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from shs_runtime.errors import ConfigError
-from shs_runtime.robot.description import RobotDescription
+from hal.errors import ConfigError
+from hal.robot.description import RobotDescription
 
 _GEOM_TYPES = {
     "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,

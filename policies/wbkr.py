@@ -20,7 +20,7 @@ Two entry points:
   measured state (joint encoders + IMU, no base position: the pelvis is placed from the feet,
   both soles flat on the ground), written into caller-owned buffers (the 50 Hz hot path).
 
-This module depends only on `shs_runtime.robot` (and numpy/Pinocchio), so TRSO and the
+This module depends only on `hal.robot` (and numpy/Pinocchio), so TRSO and the
 policy observation share one definition.
 """
 
@@ -34,9 +34,9 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from shs_runtime.errors import UnknownNameError
-from shs_runtime.robot.description import NUM_JOINTS, Side, other_side, quat_to_matrix
-from shs_runtime.robot.pinocchio_model import RobotKinematics
+from hal.errors import UnknownNameError
+from hal.robot.description import NUM_JOINTS, Side, other_side, quat_to_matrix
+from hal.robot.pinocchio_model import RobotKinematics
 
 FloatArray = NDArray[np.float64]
 

@@ -1,6 +1,6 @@
 """A sim bridge: the MuJoCo G1 (`hal.sim`) in real time, behind the robot's DDS topics.
 
-    python -m hal.g1.bridge --network-interface lo --domain-id 1
+    shs-sim-bridge --network-interface lo --domain-id 1
 
 It publishes `rt/lowstate` every sim tick (500 Hz by default) with a valid CRC and the sim's
 `mode_machine` (0 unless told otherwise), and applies the newest valid `rt/lowcmd` (CRC checked,
@@ -37,15 +37,15 @@ from cyclonedds.qos import Policy, Qos
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
+from hal.errors import ShsError
 from hal.g1.config import G1Config
 from hal.g1.crc import message_crc
 from hal.g1.messages import LOWCMD, LOWCMD_DTYPE, LOWSTATE
 from hal.g1.remote import encode_remote
 from hal.g1.transport import delete, participant, take_raw, write_raw
+from hal.robot.description import NUM_JOINTS
 from hal.sim.backend import SimBackend, SimConfig
 from hal.types import JointCommand, RobotState
-from shs_runtime.errors import ShsError
-from shs_runtime.robot.description import NUM_JOINTS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -242,7 +242,7 @@ def loopback_test_domain() -> int:
 
 
 class BridgeProcess:
-    """`python -m hal.g1.bridge` in a subprocess; a context manager that always stops it.
+    """`python -m shs_runtime.bridge` in a subprocess; a context manager that always stops it.
 
     Args:
         domain_id: DDS domain.
@@ -260,7 +260,7 @@ class BridgeProcess:
         ready_timeout: float = 60.0,
     ) -> None:
         self.cmd = [
-            sys.executable, "-m", "hal.g1.bridge", "--domain-id", str(domain_id),
+            sys.executable, "-m", "shs_runtime.bridge", "--domain-id", str(domain_id),
             "--network-interface", network_interface, *args,
         ]  # fmt: skip
         self.ready_timeout = ready_timeout
@@ -329,7 +329,7 @@ class BridgeProcess:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m hal.g1.bridge", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="shs-sim-bridge", description=__doc__.split("\n\n")[0])
     p.add_argument("--domain-id", type=int, default=1, help="DDS domain (default 1)")
     p.add_argument("--network-interface", default="lo", help="interface (default lo)")
     p.add_argument("--mode-machine", type=int, default=0, help="robot type reported in LowState (default 0: sim)")

@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
+from hal.errors import ConfigError
+from hal.robot.mujoco_model import build_robot_spec
 from hal.sim.scene import SceneConfig, build_scene
-from shs_runtime.errors import ConfigError
-from shs_runtime.robot.mujoco_model import build_robot_spec
 
 
 def _write_cube_stl(path, half=0.03):

@@ -24,7 +24,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from shs_runtime.errors import ConfigError, UnknownNameError
+from hal.errors import ConfigError, UnknownNameError
 
 Side = Literal["left", "right"]
 SIDES: tuple[Side, Side] = ("left", "right")
@@ -368,8 +368,8 @@ def load_description(path: str | Path | None = None) -> RobotDescription:
         ConfigError: the file is missing a key or holds a malformed value (named).
     """
     if path is None:
-        text = resources.files("shs_runtime.robot").joinpath("data/g1_29dof.json").read_text()
-        src = "shs_runtime/robot/data/g1_29dof.json"
+        text = resources.files("hal.robot").joinpath("data/g1_29dof.json").read_text()
+        src = "hal/robot/data/g1_29dof.json"
     else:
         src = str(path)
         try:

@@ -21,8 +21,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from shs_runtime.config import load_config
-from shs_runtime.errors import ShsError
+from hal.errors import ShsError
+from hal.schema import load_config
 
 EXIT_OK, EXIT_INPUT, EXIT_FAILED = 0, 1, 2
 

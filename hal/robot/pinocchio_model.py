@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, default_description, quat_to_matrix
+from hal.robot.description import NUM_JOINTS, RobotDescription, default_description, quat_to_matrix
 
 
 def _se3(pos: NDArray[np.float64], quat_wxyz: NDArray[np.float64]) -> pin.SE3:
@@ -110,7 +110,7 @@ class RobotKinematics:
 
     def frame_id(self, name: str) -> int:
         if not self.model.existFrame(name):
-            from shs_runtime.errors import UnknownNameError
+            from hal.errors import UnknownNameError
 
             raise UnknownNameError("frame", name, [f.name for f in self.model.frames])
         return int(self.model.getFrameId(name))

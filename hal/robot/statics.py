@@ -16,7 +16,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from shs_runtime.robot.pinocchio_model import RobotKinematics
+from hal.robot.pinocchio_model import RobotKinematics
 
 FloatArray = NDArray[np.float64]
 

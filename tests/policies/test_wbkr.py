@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hal.errors import UnknownNameError
+from hal.robot.description import NUM_JOINTS, RobotDescription, quat_to_matrix
+from hal.robot.pinocchio_model import RobotKinematics
 from hal.sim.backend import SimBackend, SimConfig
-from shs_runtime.errors import UnknownNameError
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription, quat_to_matrix
-from shs_runtime.robot.pinocchio_model import RobotKinematics
-from shs_runtime.wbkr import (
+from policies.wbkr import (
     K_STAR_PARTS,
     K_STAR_SIZE,
     K_T_PARTS,
@@ -46,7 +46,7 @@ def _chain(*links) -> np.ndarray:
     return T[:3, 3]
 
 
-# Body offsets typed from shs_runtime/robot/data/g1_29dof.json (parent frame, pos + quat).
+# Body offsets typed from hal/robot/data/g1_29dof.json (parent frame, pos + quat).
 HIP_PITCH = {"left": ((0.0, 0.064452, -0.1027),), "right": ((0.0, -0.064452, -0.1027),)}
 HIP_ROLL = {
     "left": ((0.0, 0.052, -0.030465), (0.996179, 0.0, -0.087339, 0.0)),

@@ -10,11 +10,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from hal.robot.description import NUM_JOINTS, RobotDescription
+from hal.robot.mujoco_model import build_robot_spec
 from hal.sim.scene import SceneConfig, build_scene
-from shs_runtime.robot.description import NUM_JOINTS, RobotDescription
-from shs_runtime.robot.mujoco_model import build_robot_spec
 
-FACTS = json.loads(resources.files("shs_runtime.robot").joinpath("data/g1_29dof.json").read_text())
+FACTS = json.loads(resources.files("hal.robot").joinpath("data/g1_29dof.json").read_text())
 
 
 @pytest.fixture(scope="module")

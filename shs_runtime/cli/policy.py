@@ -18,10 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hal.errors import ConfigError, ShsError
 from policies.bundle import PolicyBundle, load_bundle, manifest_to_dict
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, format_layout, layout_table
-from shs_runtime.errors import ConfigError, ShsError
-from shs_runtime.wbkr import K_STAR_PARTS, K_T_PARTS
+from policies.wbkr import K_STAR_PARTS, K_T_PARTS
 
 
 # ---------------------------------------------------------------------------------------

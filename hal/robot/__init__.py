@@ -1,6 +1,6 @@
 """Robot description and kinematics. Imports nothing else from the project."""
 
-from shs_runtime.robot.description import (
+from hal.robot.description import (
     NUM_JOINTS,
     SIDES,
     RobotDescription,

@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from shs_runtime.errors import ShsError
+from hal.errors import ShsError
 from shs_runtime.eval.experiments import CONTROLLERS, exp_specs, run_many
 from shs_runtime.eval.report import plot_traces, write_report, write_tables
 

@@ -5,7 +5,7 @@ from plain data: unknown keys, missing required keys, wrong types, `Literal` cho
 wrong vector lengths are `ConfigError`s naming the file and the dotted key. A dataclass may
 define `validate(self, source)` for range checks; it runs after construction.
 
-Like `shs_runtime.robot` and `shs_runtime.errors`, this module imports nothing else from the
+Like `hal.robot` and `hal.errors`, this module imports nothing else from the
 project, so every package (hal, safety, policies...) may use it.
 """
 
@@ -19,7 +19,7 @@ from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
 import yaml
 
-from shs_runtime.errors import ConfigError
+from hal.errors import ConfigError
 
 T = TypeVar("T")
 

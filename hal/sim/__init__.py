@@ -1,0 +1,1 @@
+"""MuJoCo simulation backend: scene, PD law in actuators, sensors, thermal model, fault injection."""
