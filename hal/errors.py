@@ -47,10 +47,16 @@ class ConfigError(ShsError):
         text = f"{prefix}: {message}" if prefix else message
         if expected is not None:
             text += f" (expected {expected}"
-            text += f", found {found!r})" if found is not None else ")"
+            text += f", found {_short(found)})" if found is not None else ")"
         elif found is not None:
-            text += f" (found {found!r})"
+            text += f" (found {_short(found)})"
         super().__init__(text)
+
+
+def _short(value: object, limit: int = 80) -> str:
+    """`repr` cut to `limit` characters: a message quotes what was found, never a whole file."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
 
 
 class UnknownNameError(ConfigError):

@@ -23,6 +23,7 @@ import hashlib
 import importlib
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -360,6 +361,11 @@ def parse_manifest(data: Any, source: str) -> Manifest:
     except BundleError:
         raise
     except ConfigError as exc:
+        element = re.fullmatch(r"actors\.\w+\.normalizer\.(?:mean|std)\[(\d+)\]", exc.key or "")
+        if element is not None:  # name the observation element a bad normaliser value belongs to
+            i = int(element.group(1))
+            raise NormalizerError(f"{_bare(exc)} (observation element {i}: {_element_name(i)})", source=source,
+                                  key=exc.key, expected=exc.expected, found=exc.found) from exc
         raise ManifestError(_bare(exc), source=source, key=exc.key, expected=exc.expected,
                             found=exc.found) from exc
 
