@@ -31,18 +31,24 @@ from dataclasses import dataclass, field
 from typing import IO, Literal
 
 import numpy as np
-from cyclonedds.domain import DomainParticipant
-from cyclonedds.pub import DataWriter
-from cyclonedds.qos import Policy, Qos
-from cyclonedds.sub import DataReader
-from cyclonedds.topic import Topic
 
 from hal.errors import ShsError
 from hal.g1.config import G1Config
 from hal.g1.crc import message_crc
 from hal.g1.messages import LOWCMD, LOWCMD_DTYPE, LOWSTATE
 from hal.g1.remote import encode_remote
-from hal.g1.transport import delete, participant, take_raw, write_raw
+from hal.g1.transport import (
+    Participant,
+    Reader,
+    Writer,
+    delete,
+    lowcmd_reader,
+    lowcmd_writer,
+    lowstate_writer,
+    participant,
+    take_raw,
+    write_raw,
+)
 from hal.robot.description import NUM_JOINTS
 from hal.sim.backend import SimBackend, SimConfig
 from hal.types import JointCommand, RobotState
@@ -128,9 +134,8 @@ class Bridge:
         self._remote = bytes(40)
         self._corrupt = 0
         self._stop = threading.Event()
-        self._rogue: DataWriter | None = None
-        self._dp: DomainParticipant | None = None
-        self._lowcmd_topic: Topic | None = None
+        self._rogue: Writer | None = None
+        self._p: Participant | None = None
 
     def stop(self) -> None:
         self._stop.set()
@@ -141,11 +146,10 @@ class Bridge:
         sim.open()
         sim.activate()
         p = participant(G1Config(domain_id=cfg.domain_id, network_interface=cfg.network_interface))
-        writer = DataWriter(p.dp, p.lowstate, qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1)))
-        reader = DataReader(p.dp, p.lowcmd, qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(4)))
-        self._rogue = DataWriter(p.dp, p.lowcmd) if cfg.rogue_lowcmd_writer else None
-        self._lowcmd_topic = p.lowcmd
-        self._dp = p.dp
+        writer = lowstate_writer(p)
+        reader = lowcmd_reader(p, 4)
+        self._p = p
+        self._rogue = _rogue_writer(p) if cfg.rogue_lowcmd_writer else None
         lines: queue.Queue[str] = queue.Queue()
         if self.control is not None:
             threading.Thread(target=_read_lines, args=(self.control, lines), name="bridge-stdin", daemon=True).start()
@@ -189,7 +193,7 @@ class Bridge:
             sim.close()
         return self.stats
 
-    def _take_command(self, reader: DataReader) -> JointCommand | None:
+    def _take_command(self, reader: Reader) -> JointCommand | None:
         newest = None
         for data in take_raw(reader, 8):
             try:
@@ -219,12 +223,17 @@ class Bridge:
         elif words[0] == "remote":
             self._remote = encode_remote(words[1:])
         elif words[0] == "rogue":
-            if self._rogue is None and self._dp is not None and self._lowcmd_topic is not None:
-                self._rogue = DataWriter(self._dp, self._lowcmd_topic)
+            if self._rogue is None and self._p is not None:
+                self._rogue = _rogue_writer(self._p)
         elif words[0] == "corrupt" and len(words) == 2:
             self._corrupt = int(words[1])
         else:
             print(f"bridge: unknown control '{line.strip()}'", file=sys.stderr, flush=True)
+
+
+def _rogue_writer(p: Participant) -> Writer:
+    """A second rt/lowcmd writer with Cyclone's default writer QoS (reliable, 100 ms, keep last 1)."""
+    return lowcmd_writer(p, max_blocking_s=0.1)
 
 
 def _read_lines(stream: IO[str], out: queue.Queue[str]) -> None:

@@ -24,9 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState, WaitSet
-from cyclonedds.pub import DataWriter
-from cyclonedds.qos import Policy, Qos
-from cyclonedds.sub import DataReader
 from cyclonedds.util import duration
 
 from hal.backend import Capabilities, Lifecycle
@@ -35,7 +32,19 @@ from hal.g1.config import G1Config, mode_machine_name
 from hal.g1.crc import message_crc
 from hal.g1.messages import LOWCMD, LOWSTATE, LOWSTATE_DTYPE
 from hal.g1.remote import RemoteEStop, RemoteState, decode_remote
-from hal.g1.transport import LOWCMD_TOPIC, LOWSTATE_TOPIC, Participant, delete, participant, take_raw, write_raw
+from hal.g1.transport import (
+    LOWCMD_TOPIC,
+    LOWSTATE_TOPIC,
+    Participant,
+    Reader,
+    Writer,
+    delete,
+    lowcmd_writer,
+    lowstate_reader,
+    participant,
+    take_raw,
+    write_raw,
+)
 from hal.robot.description import NUM_JOINTS
 from hal.types import JointCommand, RobotState
 
@@ -103,8 +112,8 @@ class G1Backend:
             reports_battery=False,  # the BMS is not in LowState
         )
         self._p: Participant | None = None
-        self._reader: DataReader | None = None
-        self._writer: DataWriter | None = None
+        self._reader: Reader | None = None
+        self._writer: Writer | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._first = threading.Event()
@@ -144,14 +153,8 @@ class G1Backend:
         cfg = self.config
         try:
             p = self._p = participant(cfg)
-            self._reader = DataReader(
-                p.dp, p.lowstate, qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(16))
-            )
-            self._writer = DataWriter(
-                p.dp,
-                p.lowcmd,
-                qos=Qos(Policy.Reliability.Reliable(duration(milliseconds=10)), Policy.History.KeepLast(1)),
-            )
+            self._reader = lowstate_reader(p, 16)
+            self._writer = lowcmd_writer(p)
             self._own_writer = self._writer.get_guid()
             self._stop.clear()
             self._thread = threading.Thread(target=self._receive, name="g1-lowstate", daemon=True)

@@ -4,10 +4,18 @@ Initialising DDS twice in one process is a known source of silent failures, so
 `participant(config)` creates the participant once and hands the same one to every later
 caller with the same domain and interface; a request for different ones is an error.
 
-`take_raw` / `write_raw` move serialized samples: the hot messages are encoded by
-`hal.g1.messages.Codec` (a byte gather) instead of the binding's generic serializer. They call
-the same C-layer functions `DataReader.take` and `DataWriter.write` of cyclonedds-python call,
-minus the (de)serialization.
+`take_raw` / `write_raw` move serialized samples through the public `DataReader.take` and
+`DataWriter.write`: the hot messages are encoded by `hal.g1.messages.Codec` (a byte gather)
+instead of the binding's generic serializer (~0.35 ms per LowState in the call alone, ~0.6 ms
+with the conversion to the C layout; `tools/bench_dds.py`, docs/g1_backend.md). For that the
+topics carry *wire types* (`wire_type`): siblings of the IDL types with the same type name,
+members and extensibility, so DDS and the robot see the same type, whose sample is its
+serialized bytes. cyclonedds-python hands `DataReader.take`'s bytes to the type's `deserialize`
+and writes what the sample's `serialize` returns; `take_raw` fails loudly if a sample arrives
+that did not come through that path, and tests pin both directions against the plain IDL types.
+
+`lowstate_reader`, `lowstate_writer`, `lowcmd_reader` and `lowcmd_writer` open the endpoints with
+their QoS, so callers outside `hal.g1` (the sim bridge) never touch the DDS library.
 """
 
 from __future__ import annotations
@@ -15,14 +23,19 @@ from __future__ import annotations
 import threading
 import uuid
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 from xml.sax.saxutils import quoteattr
 
-from cyclonedds._clayer import ddspy_take, ddspy_write
 from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
-from cyclonedds.core import DDSException, InstanceState, ReadCondition, SampleState, ViewState
+from cyclonedds.core import DDSException, Entity, InstanceState, ReadCondition, SampleState, ViewState
 from cyclonedds.domain import Domain, DomainParticipant
+from cyclonedds.idl import IdlStruct, make_idl_struct
+from cyclonedds.idl.annotations import final
+from cyclonedds.pub import DataWriter
+from cyclonedds.qos import Policy, Qos
+from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
+from cyclonedds.util import duration
 
 from hal.errors import BackendError
 from hal.g1.config import G1Config
@@ -30,7 +43,57 @@ from hal.g1.messages import LowCmd_, LowState_
 
 LOWSTATE_TOPIC = "rt/lowstate"
 LOWCMD_TOPIC = "rt/lowcmd"
-_ANY = SampleState.Any | ViewState.Any | InstanceState.Any
+
+Reader: TypeAlias = DataReader
+"""A reader of one of the topics (`take_raw`), from `lowstate_reader` / `lowcmd_reader`."""
+Writer: TypeAlias = DataWriter
+"""A writer of one of the topics (`write_raw`), from `lowstate_writer` / `lowcmd_writer`."""
+
+
+class WireTypeError(BackendError):
+    """cyclonedds-python no longer moves a wire type's bytes as `take_raw` / `write_raw` rely on."""
+
+
+def _wire_init(self: Any, data: bytes = b"") -> None:
+    self.data = data
+
+
+def _wire_serialize(self: Any, buffer: Any = None, endianness: Any = None, use_version_2: bool | None = None) -> bytes:
+    return self.data
+
+
+def _wire_deserialize(cls: Any, data: bytes, has_header: bool = True, use_version_2: bool | None = None) -> Any:
+    return cls(data)
+
+
+def _wire_deserialize_key(cls: Any, data: bytes, has_header: bool = True, use_version_2: bool | None = None) -> Any:
+    return cls(b"")  # keyless types: an invalid sample (writer gone) carries no data
+
+
+def wire_type(idl: type[IdlStruct]) -> type[IdlStruct]:
+    """The wire type of `idl`: the same DDS type (name, members, `@final`), samples = serialized bytes.
+
+    `wire_type(T)(data).serialize()` is `data` (the encapsulation header included), and
+    `wire_type(T).deserialize(data).data` is `data`.
+    """
+    annotations = dict(getattr(idl, "__idl_annotations__", {}))
+    if annotations != {"extensibility": "final"}:
+        raise WireTypeError(f"g1: wire types are made of @final IDL structs only; {idl.__name__} has {annotations}")
+    # Not a subclass: cyclonedds-python takes an IDL base class for struct inheritance (another type).
+    cls = make_idl_struct(idl.__name__, idl.__idl_typename__, dict(idl.__annotations__), dataclassify=False)
+    cls.__doc__ = f"{idl.__idl_typename__} on the wire: a sample is its serialized bytes (`.data`)."
+    for name, method in (
+        ("__init__", _wire_init),
+        ("serialize", _wire_serialize),
+        ("deserialize", classmethod(_wire_deserialize)),
+        ("deserialize_key", classmethod(_wire_deserialize_key)),
+    ):
+        setattr(cls, name, method)
+    return final(cls)
+
+
+LowStateWire = wire_type(LowState_)
+LowCmdWire = wire_type(LowCmd_)
 
 
 def cyclone_xml(network_interface: str | None, peers: tuple[str, ...] = ()) -> str | None:
@@ -109,8 +172,8 @@ def participant(cfg: G1Config) -> Participant:
         try:
             domain = Domain(cfg.domain_id, xml) if xml is not None else None
             dp = DomainParticipant(cfg.domain_id)
-            lowstate = Topic(dp, LOWSTATE_TOPIC, LowState_)
-            lowcmd = Topic(dp, LOWCMD_TOPIC, LowCmd_)
+            lowstate = Topic(dp, LOWSTATE_TOPIC, LowStateWire)
+            lowcmd = Topic(dp, LOWCMD_TOPIC, LowCmdWire)
             pubs = BuiltinDataReader(dp, BuiltinTopicDcpsPublication)
             alive = ReadCondition(pubs, SampleState.Any | ViewState.Any | InstanceState.Alive)
         except DDSException as exc:
@@ -123,22 +186,65 @@ def participant(cfg: G1Config) -> Participant:
         return _participant
 
 
-def take_raw(reader: Any, n: int = 32) -> list[bytes]:
-    """Take up to `n` samples from `reader`, serialized (encapsulation header included)."""
-    ret = ddspy_take(reader._ref, _ANY, n)
-    if isinstance(ret, int):
-        raise DDSException(ret, "take")
-    return [data for data, info in ret if info.valid_data]
+def lowstate_reader(p: Participant, depth: int = 16) -> Reader:
+    """An rt/lowstate reader: best effort (a late state is worth nothing), the newest `depth` samples."""
+    return DataReader(p.dp, p.lowstate, qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(depth)))
 
 
-def write_raw(writer: Any, data: bytes) -> None:
+def lowstate_writer(p: Participant) -> Writer:
+    """An rt/lowstate writer as the robot's (the sim bridge): best effort, newest sample only."""
+    return DataWriter(p.dp, p.lowstate, qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1)))
+
+
+def lowcmd_reader(p: Participant, depth: int = 4) -> Reader:
+    """An rt/lowcmd reader as the robot's (the sim bridge): best effort, the newest `depth` samples."""
+    return DataReader(p.dp, p.lowcmd, qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(depth)))
+
+
+def lowcmd_writer(p: Participant, max_blocking_s: float = 0.010) -> Writer:
+    """An rt/lowcmd writer: reliable (matches best-effort and reliable readers), newest sample only.
+
+    Args:
+        p: the participant.
+        max_blocking_s: longest a write may block on a full reliable history [s] (0.1 s is
+            Cyclone's default writer QoS).
+    """
+    qos = Qos(Policy.Reliability.Reliable(duration(seconds=max_blocking_s)), Policy.History.KeepLast(1))
+    return DataWriter(p.dp, p.lowcmd, qos=qos)
+
+
+def take_raw(reader: Reader, n: int = 32) -> list[bytes]:
+    """Take up to `n` samples from `reader`, serialized (encapsulation header included).
+
+    Raises:
+        WireTypeError: a valid sample did not come through the wire type's `deserialize`.
+    """
+    out = []
+    for sample in reader.take(n):
+        if not sample.sample_info.valid_data:
+            continue  # e.g. the writer went away
+        data = getattr(sample, "data", None)
+        if not isinstance(data, bytes):
+            raise WireTypeError(
+                f"g1: DataReader.take of cyclonedds {_version()} returned {type(sample).__name__} without its "
+                "serialized bytes: the binding no longer calls the wire type's deserialize (see hal/g1/transport.py)"
+            )
+        out.append(data)
+    return out
+
+
+def write_raw(writer: Writer, data: bytes) -> None:
     """Write one serialized sample (a multiple of 4 bytes, header included)."""
-    ret = ddspy_write(writer._ref, data)
-    if ret < 0:
-        raise DDSException(ret, "write")
+    writer.write(writer.data_type(data))
 
 
-def delete(entity: Any) -> None:
+def _version() -> str:
+    from importlib.metadata import version
+
+    return version("cyclonedds")
+
+
+def delete(entity: Entity | None) -> None:
     """Delete a DDS entity now (cyclonedds-python deletes on finalisation; this is the same call)."""
     if entity is not None:
         entity.__del__()
