@@ -21,6 +21,7 @@ but `hal.errors`.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import enum
 import json
@@ -29,6 +30,7 @@ import os
 import stat
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, TypeVar, get_args, get_origin, get_type_hints
@@ -47,6 +49,9 @@ __all__ = [
     "Annotated",
     "MaxLen",
     "Range",
+    "arg_type",
+    "check_declared",
+    "check_field",
     "from_dict",
     "load_config",
     "load_yaml",
@@ -86,7 +91,11 @@ class Range:
         return above and below
 
     def __str__(self) -> str:
-        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+        return f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}{')' if self.hi_open else ']'}"
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,7 +182,9 @@ def parse_yaml(text: str, source: str) -> Any:
         return yaml.load(text, Loader=_StrictLoader)
     except yaml.YAMLError as exc:
         raise ConfigError(f"invalid YAML: {_one_line(exc)}", source=source) from exc
-    except (ValueError, RecursionError, OverflowError) as exc:  # e.g. a 5000-digit integer
+    except (ValueError, RecursionError, OverflowError, KeyError, IndexError, TypeError, AttributeError) as exc:
+        # PyYAML's constructors raise these on values it can't build: a 5000-digit integer,
+        # `!!float` with nothing after it, `!!bool maybe`, `!!set` on a list...
         raise ConfigError(f"invalid YAML value: {_one_line(exc)}", source=source) from exc
 
 
@@ -288,7 +299,9 @@ def _convert(  # noqa: PLR0917 - internal recursion
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
-        non_none = [a for a in args if a is not type(None)]
+        # Try the alternative shaped like the value first, so its error is the one reported
+        # (a bad entry in a mapping names that entry, not "expected a number").
+        non_none = sorted((a for a in args if a is not type(None)), key=lambda a: not _shaped_like(a, value))
         errors = []
         for a in non_none:
             try:
@@ -382,6 +395,16 @@ def _plain(value: Any, source: str, key: str) -> Any:
     return value
 
 
+def _shaped_like(tp: Any, value: Any) -> bool:
+    leaf = get_args(tp)[0] if get_origin(tp) is Annotated else tp
+    origin = get_origin(leaf) or leaf
+    if isinstance(value, dict):
+        return origin is dict or dataclasses.is_dataclass(leaf)
+    if isinstance(value, list | tuple):
+        return origin is tuple
+    return not (origin in (dict, tuple) or dataclasses.is_dataclass(leaf))
+
+
 def _check_number(x: float, rng: Range | None, source: str, key: str) -> Any:
     if not math.isfinite(x):
         raise ConfigError(
@@ -433,6 +456,64 @@ def to_dict(obj: Any) -> Any:
         return [to_dict(v) for v in obj]
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def check_field(cls: type, name: str, value: Any, *, source: str = "argument", key: str | None = None) -> Any:
+    """Check one value against the declared type of field `name` of schema class `cls`."""
+    return _convert(_hints(cls)[name], value, source, key or name)
+
+
+def arg_type(cls: type, name: str) -> Callable[[str], Any]:
+    """An argparse `type=` that parses a flag and checks it against `cls.name`'s declared range.
+
+    A refused flag is argparse's own error (exit 2, naming the flag): one source of truth for
+    a value whether it comes from a file or the command line.
+    """
+    base = _leaf_types(_hints(cls)[name])[0]
+    parse: Callable[[str], Any] = int if base is int else float if base is float else str
+
+    def convert(text: str) -> Any:
+        try:
+            value = parse(text)
+        except ValueError:
+            kind = "an integer" if parse is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {kind}, found {text!r}") from None
+        try:
+            return check_field(cls, name, value)
+        except ConfigError as exc:
+            expected = f" (expected {exc.expected})" if exc.expected is not None else ""
+            raise argparse.ArgumentTypeError(f"{exc.message}{expected}, found {text!r}") from exc
+
+    convert.__name__ = f"{name} value"  # argparse names the type in its messages
+    return convert
+
+
+def check_declared(obj: Any, source: str) -> None:
+    """Check a config made in code against its declared schema, as `from_dict` checks a file.
+
+    `from_dict` checks every `Range`, `MaxLen` and choice while reading; an instance built in
+    code or with `dataclasses.replace` (a command-line flag on top of a file, a controller
+    configured by a script) never went through it. The `validate` method of a config that is
+    also built in code calls this first. Nested schema classes are checked (and validated) too;
+    `obj.validate` itself is not called.
+    """
+    hints = _hints(type(obj))
+    for f in dataclasses.fields(obj):
+        if f.init:
+            _convert(hints[f.name], _init_data(getattr(obj, f.name)), source, f.name)
+
+
+def _init_data(obj: Any) -> Any:
+    """Like `to_dict`, but only the fields `from_dict` reads (no `init=False` caches)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _init_data(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    if isinstance(obj, tuple | list):
+        return [_init_data(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _init_data(v) for k, v in obj.items()}
     return obj
 
 

@@ -1,7 +1,10 @@
-"""State and command types exchanged with every backend.
+"""State, target and command types exchanged by backends, controllers, safety and the PD layer.
 
 Frozen dataclasses of named arrays in Unitree motor order (0..28), SI units. Arrays are
 marked read-only on construction so a state cannot be changed after it was read.
+
+A controller returns `JointTargets`; the PD layer (`safety.command.CommandSanitiser`) turns
+them into the `JointCommand` a backend writes; the soft stop blends `JointTargets` too.
 """
 
 from __future__ import annotations
@@ -15,6 +18,21 @@ from numpy.typing import NDArray
 from hal.robot.description import NUM_JOINTS
 
 FloatArray = NDArray[np.float64]
+
+STATE_ARRAY_SHAPES: dict[str, tuple[int, ...]] = {
+    "q": (NUM_JOINTS,),
+    "dq": (NUM_JOINTS,),
+    "tau_est": (NUM_JOINTS,),
+    "temperature": (NUM_JOINTS, 2),
+    "imu_quat": (4,),
+    "imu_gyro": (3,),
+    "imu_acc": (3,),
+}
+"""Shape of each float array of `RobotState`, in field order (the wrench is separate)."""
+STATE_ARRAY_SIZE = sum(math.prod(shape) for shape in STATE_ARRAY_SHAPES.values())
+"""Number of floats in the arrays of `STATE_ARRAY_SHAPES` (155)."""
+JOINT_ARRAYS: tuple[str, ...] = ("q", "dq", "kp", "kd", "tau_ff")
+"""The per-joint float arrays of `JointTargets` and `JointCommand`, each (NUM_JOINTS,)."""
 
 
 def _frozen(arr: object, shape: tuple[int, ...], name: str, dtype: type = np.float64) -> NDArray:
@@ -71,18 +89,11 @@ class RobotState:
     """Working-wrist F/T measurement with its own stamp; None without a sensor."""
 
     def __post_init__(self) -> None:
-        n = NUM_JOINTS
-        for name, shape in (
-            ("q", (n,)),
-            ("dq", (n,)),
-            ("tau_est", (n,)),
-            ("temperature", (n, 2)),
-            ("imu_quat", (4,)),
-            ("imu_gyro", (3,)),
-            ("imu_acc", (3,)),
-        ):
+        for name, shape in STATE_ARRAY_SHAPES.items():
             object.__setattr__(self, name, _frozen(getattr(self, name), shape, f"RobotState.{name}"))
-        object.__setattr__(self, "motor_error", _frozen(self.motor_error, (n,), "RobotState.motor_error", np.uint32))
+        object.__setattr__(
+            self, "motor_error", _frozen(self.motor_error, (NUM_JOINTS,), "RobotState.motor_error", np.uint32)
+        )
 
     def is_finite(self) -> bool:
         """True when every float field (and the wrench, if any) is finite.
@@ -110,6 +121,36 @@ class RobotState:
 
 
 @dataclass(frozen=True, slots=True)
+class JointTargets:
+    """Desired joint-space targets, motor order: what a controller returns for the PD layer.
+
+    The PD layer turns these into the `JointCommand` it writes: it checks them (non-finite
+    targets are rejected as a whole), clamps them to the joint limits, caps their rate of
+    change, and the safety layer may override them.
+    """
+
+    q: FloatArray
+    """Desired joint positions q* [rad] (29,)."""
+    kp: FloatArray
+    """Stiffness [Nm/rad] (29,)."""
+    kd: FloatArray
+    """Damping [Nm s/rad] (29,)."""
+    tau_ff: FloatArray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
+    """Feedforward torque [Nm] (29,)."""
+    dq: FloatArray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
+    """Desired joint velocities [rad/s] (29,)."""
+
+    def __post_init__(self) -> None:
+        n = (NUM_JOINTS,)
+        for name in JOINT_ARRAYS:
+            object.__setattr__(self, name, _frozen(getattr(self, name), n, f"JointTargets.{name}"))
+
+    def is_finite(self) -> bool:
+        # One reduction per array: a sum is non-finite iff a term is.
+        return math.isfinite(self.q.sum() + self.kp.sum() + self.kd.sum() + self.tau_ff.sum() + self.dq.sum())
+
+
+@dataclass(frozen=True, slots=True)
 class JointCommand:
     """One low-level command: per-joint PD targets, gains and feedforward, motor order.
 
@@ -133,7 +174,7 @@ class JointCommand:
 
     def __post_init__(self) -> None:
         n = (NUM_JOINTS,)
-        for name in ("q", "dq", "kp", "kd", "tau_ff"):
+        for name in JOINT_ARRAYS:
             object.__setattr__(self, name, _frozen(getattr(self, name), n, f"JointCommand.{name}"))
         object.__setattr__(self, "enable", _frozen(self.enable, n, "JointCommand.enable", np.bool_))
 

@@ -31,22 +31,35 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
+from calibration.surfaces import SurfaceCalibration
 from hal.errors import ConfigError
-from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description, other_side
+from hal.mathutil import smoothstep
+from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description, other_side, quat_to_matrix
 from hal.robot.pinocchio_model import RobotKinematics
 from hal.robot.statics import BracedStaticsResult, solve_braced_statics
-from hal.schema import require
-from hal.types import RobotState
-from policies.controller import ControllerContext, JointTargets, TaskCommand
+from hal.schema import Range, check_declared, require
+from hal.types import JointTargets, RobotState
+from policies.controller import ControllerContext, TaskCommand, check_working_side
+from policies.hold import GainScale
+from policies.wbkr import yaw_of
 
 FloatArray = NDArray[np.float64]
+PhaseTime = Annotated[float, Range(0.0, 60.0, lo_open=True)]
+"""The duration of a controller phase [s]."""
+Gap = Annotated[float, Range(0.0, 0.5)]
+"""A hand-to-surface gap or preload depth [m]."""
+Force = Annotated[float, Range(0.0, 500.0)]
+"""A hand force [N] (the G1's arms carry well under 500 N)."""
+FrictionCoefficient = Annotated[float, Range(0.0, 2.0)]
+ZmpOffset = Annotated[float, Range(-0.2, 0.2)]
+"""A ZMP offset from the foot midpoint [m] (the G1's sole is ~0.2 m long)."""
 
 #: Name of the added hand-contact frame (centre of the hand capsule's distal cap).
 TIP_FRAME = "{side}_hand_tip"
@@ -102,12 +115,6 @@ def add_tip_frames(kin: RobotKinematics) -> dict[str, HandTip]:
     return tips
 
 
-def yaw_of(quat_wxyz: FloatArray) -> float:
-    """Heading (rotation about world z) of a quaternion [rad]."""
-    w, x, y, z = (float(v) for v in quat_wxyz)
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def remove_yaw(quat_wxyz: FloatArray, yaw: float) -> FloatArray:
     """Rz(-yaw) * q: the attitude expressed in a frame rotated by `yaw` about z."""
     c, s = math.cos(-yaw / 2.0), math.sin(-yaw / 2.0)
@@ -138,30 +145,6 @@ def place_flat(kin: RobotKinematics, q: FloatArray) -> FloatArray:
 # ---------------------------------------------------------------------------------------
 # inputs
 # ---------------------------------------------------------------------------------------
-@dataclass(frozen=True, kw_only=True)
-class SurfaceCalibration:
-    """Surface geometry the controller is told at task activation, in {H}.
-
-    A plane is ``{p : n . p = -d}`` with ``n`` its outward unit normal (towards the robot) and
-    ``d`` the calibrated distance d-hat from the {H} origin to the plane [m].
-    """
-
-    task_normal_H: FloatArray
-    """Outward unit normal of the task surface in {H}."""
-    task_distance: float
-    """d-hat: distance from the {H} origin to the task surface [m]."""
-    support_normal_H: FloatArray
-    """n_S: outward unit normal of the support surface in {H}."""
-    support_distance: float
-    """Distance from the {H} origin to the support surface [m]."""
-
-    def gap(self, which: Literal["task", "support"], p_H: FloatArray, radius: float = 0.0) -> float:
-        """Signed distance of a sphere (centre `p_H`, `radius`) in front of a surface [m]."""
-        if which == "task":
-            return float(self.task_normal_H @ p_H + self.task_distance - radius)
-        return float(self.support_normal_H @ p_H + self.support_distance - radius)
-
-
 @dataclass(frozen=True, kw_only=True)
 class BracingReference:
     """A support configuration, as the controller uses it (from TRSO or the Generic medoid)."""
@@ -217,54 +200,54 @@ class BracingConfig:
 
     variant: Literal["shs", "generic"] = "shs"
     """Which support configuration it was built from (names the controller)."""
-    legs_kp_scale: float = 2.0
+    legs_kp_scale: GainScale = 2.0
     """Hip and knee stiffness, multiple of the reference kp."""
-    ankles_kp_scale: float = 10.0
-    waist_kp_scale: float = 4.0
-    support_arm_kp_scale: float = 2.0
-    working_arm_kp_scale: float = 8.0
+    ankles_kp_scale: GainScale = 10.0
+    waist_kp_scale: GainScale = 4.0
+    support_arm_kp_scale: GainScale = 2.0
+    working_arm_kp_scale: GainScale = 8.0
     """Working arm: stiff tangentially (tracking through friction); the normal direction has no
     position stiffness (the IK target follows the measured hand)."""
-    working_wrist_kp_scale: float | None = 1.0
+    working_wrist_kp_scale: GainScale | None = 1.0
     """Working wrist pitch/yaw (the 5 Nm motors) stiffness multiple; None: as the working arm.
     Soft: while the hand sticks the IK's wrist error would otherwise command 15-20 Nm (clamped
     at 5 Nm) and trip the torque watchdog; the wrist carries its friction moment by the
     feedforward, and the shoulder and elbow (8x) push the hand along."""
-    kd_scale: float = 2.0
+    kd_scale: GainScale = 2.0
     """Damping multiple on top of sqrt(kp scale)."""
-    t_approach: float = 2.5
+    t_approach: PhaseTime = 2.5
     """Standing -> bow posture."""
-    t_touch: float = 0.8
+    t_touch: PhaseTime = 0.8
     """Supporting hand from the approach gap onto the surface."""
-    t_brace: float = 2.5
+    t_brace: PhaseTime = 2.5
     """Bow -> support configuration while leaning on the supporting hand."""
-    t_ready: float = 0.6
+    t_ready: Annotated[float, Range(0.0, 60.0)] = 0.6
     """Settle braced before the first command is accepted."""
-    t_reach: float = 1.0
+    t_reach: PhaseTime = 1.0
     """Working hand to the commanded point, `approach_gap` off the surface."""
-    t_press: float = 0.5
+    t_press: PhaseTime = 0.5
     """Working hand onto the surface."""
-    t_release: float = 0.8
-    t_return: float = 3.0
-    return_after: float = 1.0
+    t_release: PhaseTime = 0.8
+    t_return: PhaseTime = 3.0
+    return_after: Annotated[float, Range(0.0, 60.0)] = 1.0
     """Commands absent this long after RELEASE -> RETURN."""
-    approach_gap: float = 0.05
+    approach_gap: Gap = 0.05
     """Hand-to-surface gap while approaching [m]."""
-    support_preload: float = 0.01
+    support_preload: Gap = 0.01
     """Supporting hand IK target behind the surface at contact [m] (gentle position preload)."""
-    work_preload: float = 0.004
+    work_preload: Gap = 0.004
     """Working hand IK target behind the surface while pressing [m]."""
-    normal_floor: float = 0.02
+    normal_floor: Gap = 0.02
     """The normal IK target never goes farther than this behind the calibrated surface [m]."""
-    lean_bow: float = 0.04
+    lean_bow: Annotated[float, Range(-0.2, 0.2)] = 0.04
     """Centre of mass ahead of the foot midpoint in the bow posture [m]."""
-    bow_waist_weight: float = 0.5
+    bow_waist_weight: Annotated[float, Range(0.0, 100.0)] = 0.5
     """Weight of the bow's waist pitch staying at the support configuration's [1/rad]."""
-    support_mu: float = 0.4
+    support_mu: FrictionCoefficient = 0.4
     """Friction used to bound the tangential supporting force (below the surface's)."""
-    support_min_normal: float = 8.0
+    support_min_normal: Force = 8.0
     """Smallest supporting normal force kept while braced [N]."""
-    zmp_ref: tuple[float, float] = (0.04, 0.0)
+    zmp_ref: tuple[ZmpOffset, ZmpOffset] = (0.04, 0.0)
     """ZMP target relative to the foot midpoint [m]. 4 cm forward (5 cm inside the toe edge):
     it lowers the supporting-hand force at low task forces (~80 N at 0 N with the ZMP at the
     midpoint), which otherwise keeps the supporting elbow at ~0.5 of its limit and trips the
@@ -272,62 +255,35 @@ class BracingConfig:
     force, to zero at `zmp_ref_fade` (30 N; a slower fade tipped the figure-eight at 55 N
     during its fast force ramp): at high forces the supporting hand's normal force is small
     already and its friction capacity is needed (T1's upper-right corner at 80 N)."""
-    zmp_ref_fade: float = 30.0
+    zmp_ref_fade: Annotated[float, Range(0.0, 500.0, lo_open=True)] = 30.0
     """Applied force at which the forward ZMP shift is gone [N]."""
-    task_mu: float = 0.6
+    task_mu: FrictionCoefficient = 0.6
     """Friction feedforward along the commanded motion: tangential force task_mu x f_n (the
     default scene's nominal task-surface friction)."""
-    friction_ff_max: float = 15.0
+    friction_ff_max: Force = 15.0
     """Cap of the friction feedforward [N]: more lateral push tips the braced robot sideways
     (55 N at mu 0.6 would need 33 N at ~1 m height: the ZMP moves 0.1 m to the side) and
     overloads the 5 Nm working wrist (0.13-0.14 Nm per N of tangential force)."""
-    friction_speed: float = 0.02
+    friction_speed: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.02
     """Commanded speed at which the friction feedforward reaches full size [m/s]."""
-    force_rate: float = 80.0
+    force_rate: Annotated[float, Range(0.0, 10_000.0, lo_open=True)] = 80.0
     """Rate limit of the applied force command [N/s]."""
-    force_margin: float = 1.0
+    force_margin: Annotated[float, Range(0.0, 20.0)] = 1.0
     """Aim this much above a non-zero command [N]. The paper's sustained-level criterion counts
     a level only when the mean measured force is at least the level, so a zero-bias open-loop
     controller would fail half its levels on noise alone; the margin shows up in e_f."""
-    max_force: float = 120.0
+    max_force: Annotated[float, Range(0.0, 500.0, lo_open=True)] = 120.0
     """Commands above this are clamped [N]."""
-    ik_iterations: int = 2
-    ik_damping: float = 1e-4
-    ik_orientation_weight: float = 0.15
+    ik_iterations: Annotated[int, Range(1, 100)] = 2
+    ik_damping: Annotated[float, Range(0.0, 1.0)] = 1e-4
+    ik_orientation_weight: Annotated[float, Range(0.0, 10.0)] = 0.15
     """IK weight of the hand-axis alignment [m/rad]."""
-    ik_posture_weight: float = 0.1
+    ik_posture_weight: Annotated[float, Range(0.0, 10.0)] = 0.1
     """Null-space pull of each arm towards its support-configuration posture (per iteration)."""
 
     def validate(self, source: str) -> None:
-        """Raise `ConfigError` naming the key on a bad value."""
-        for key in (
-            "legs_kp_scale",
-            "ankles_kp_scale",
-            "waist_kp_scale",
-            "support_arm_kp_scale",
-            "working_arm_kp_scale",
-            "kd_scale",
-            "t_approach",
-            "t_touch",
-            "t_brace",
-            "t_reach",
-            "t_press",
-            "t_release",
-            "t_return",
-            "force_rate",
-            "zmp_ref_fade",
-        ):
-            v = getattr(self, key)
-            require(v > 0, "must be > 0", source=source, key=key, found=v)
-        require(self.ik_iterations >= 1, "must be >= 1", source=source, key="ik_iterations", found=self.ik_iterations)
-        require(
-            0 <= self.support_mu <= 2,
-            "out of range",
-            source=source,
-            key="support_mu",
-            expected="0..2",
-            found=self.support_mu,
-        )
+        """Raise `ConfigError` naming the key on a bad value (built in code: checks the declared ranges)."""
+        check_declared(self, source)
 
     def gains(self, desc: RobotDescription, working_side: Side) -> tuple[FloatArray, FloatArray]:
         """(kp, kd) per joint, motor order."""
@@ -345,12 +301,6 @@ class BracingConfig:
             else:
                 scale[i] = self.support_arm_kp_scale
         return desc.reference_kp * scale, desc.reference_kd * np.sqrt(scale) * self.kd_scale
-
-
-def smoothstep(x: float) -> float:
-    """Quintic 0 -> 1 blend with zero velocity and acceleration at both ends."""
-    x = min(max(x, 0.0), 1.0)
-    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
 
 
 @dataclass
@@ -461,6 +411,7 @@ class BracingController:
         reference.validate(f"BracingReference({reference.name})")
         self.ref = reference
         self.cal = calibration
+        self.cal_task = calibration.plane("task")  # these controllers push on a task surface
         self.desc = desc or default_description()
         self.kin = RobotKinematics.build(self.desc)
         self.tips = add_tip_frames(self.kin)
@@ -497,8 +448,8 @@ class BracingController:
 
     def _tip_target_on(self, which: Literal["task", "support"], p_surface_H: FloatArray, gap: float) -> FloatArray:
         """Cap-centre position that puts the cap `gap` in front of the surface at `p_surface_H`."""
-        n = self.cal.task_normal_H if which == "task" else self.cal.support_normal_H
-        d = self.cal.task_distance if which == "task" else self.cal.support_distance
+        plane = self.cal.plane(which)
+        n, d = plane.n, plane.distance
         p = p_surface_H - (n @ p_surface_H + d) * n  # project onto the calibrated plane
         r = self.arms[self.working_side if which == "task" else self.support_side].radius
         return np.asarray(p + (r + gap) * n)
@@ -509,11 +460,11 @@ class BracingController:
         w, s = self.arms[self.working_side], self.arms[self.support_side]
         qp = place_flat(self.kin, self.q_final)
         p_w = self.kin.data.oMf[w.tip_id].translation.copy()
-        self.work_centre_H = p_w - w.radius * self.cal.task_normal_H * 0  # cap centre at the centre sample
+        self.work_centre_H = p_w - w.radius * self.cal_task.n * 0  # cap centre at the centre sample
         gap_now = self.cal.gap("task", p_w, w.radius)
-        target = p_w + (cfg.approach_gap - gap_now) * self.cal.task_normal_H
+        target = p_w + (cfg.approach_gap - gap_now) * self.cal_task.n
         q_ready = self.q_final.copy()
-        q_ready[w.idx] = self._solve_arm_ik(w, qp, self.q_final[w.idx], target, -self.cal.task_normal_H, iters=30)
+        q_ready[w.idx] = self._solve_arm_ik(w, qp, self.q_final[w.idx], target, -self.cal_task.n, iters=30)
         self.q_ready = q_ready
         # The bow's body is solved with the supporting hand on the surface (so TOUCH only has
         # to extend the arm to a point it can reach), then the arm alone retracts it by
@@ -522,7 +473,7 @@ class BracingController:
         qp_t = place_flat(self.kin, q_touch)
         target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), cfg.approach_gap)
         self.q_bow = q_touch.copy()
-        self.q_bow[s.idx] = self._solve_arm_ik(s, qp_t, q_touch[s.idx], target, -self.cal.support_normal_H, iters=30)
+        self.q_bow[s.idx] = self._solve_arm_ik(s, qp_t, q_touch[s.idx], target, -self.cal.support.n, iters=30)
         place_flat(self.kin, self.q_bow)
         self.bow_support_tip = self.kin.data.oMf[s.tip_id].translation.copy()
 
@@ -551,7 +502,7 @@ class BracingController:
         cfg = self.cfg
         s = self.arms[self.support_side]
         target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), gap)
-        axis = -self.cal.support_normal_H
+        axis = -self.cal.support.n
         j = self.desc.joint_index
         legs = [
             (f"{side}_{n}")
@@ -620,17 +571,10 @@ class BracingController:
         )
 
     def reset(self, state: RobotState, context: ControllerContext) -> None:
-        if context.working_side != self.working_side:
-            raise ConfigError(
-                "working side differs from the one the controller was built for",
-                source="ControllerContext",
-                key="working_side",
-                expected=self.working_side,
-                found=context.working_side,
-            )
+        check_working_side(context, self.working_side)
         self.dt = context.control_dt
         self._reset_runtime(np.array(state.q))
-        self.yaw0 = yaw_of(state.imu_quat)
+        self.yaw0 = yaw_of(quat_to_matrix(state.imu_quat))
 
     @property
     def ready_time(self) -> float:
@@ -773,7 +717,7 @@ class BracingController:
             gap_sched, follow = support_goal
             gap = max(gap_s, -cfg.normal_floor) if follow else gap_sched
             target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), gap)
-            s.q_ik = self._solve_arm_ik(s, qp, s.q_ik, target, -self.cal.support_normal_H, cfg.ik_iterations)
+            s.q_ik = self._solve_arm_ik(s, qp, s.q_ik, target, -self.cal.support.n, cfg.ik_iterations)
         v_cmd = np.zeros(3)
         if work_goal is not None:
             p_goal, gap_sched, follow = work_goal
@@ -782,7 +726,7 @@ class BracingController:
             else:
                 gap = max(gap_w, -cfg.normal_floor) if follow else gap_sched
                 target = self._tip_target_on("task", p_goal, gap)
-            w.q_ik = self._solve_arm_ik(w, qp, w.q_ik, target, -self.cal.task_normal_H, cfg.ik_iterations)
+            w.q_ik = self._solve_arm_ik(w, qp, w.q_ik, target, -self.cal_task.n, cfg.ik_iterations)
             if self._p_cmd_prev is not None and self._p_goal is not None and ph is Phase.TRACK:
                 v_cmd = (self._p_goal - self._p_cmd_prev) / self.dt
             self._p_cmd_prev = None if self._p_goal is None else self._p_goal.copy()
@@ -790,7 +734,7 @@ class BracingController:
         q_ref[s.idx] = s.q_ik
 
         # ---- quasi-static feedforward at the measured configuration
-        n_t = self.cal.task_normal_H
+        n_t = self.cal_task.n
         f_on_hand = self.force * n_t
         if self.force > 0 and cfg.task_mu > 0:
             v_t = v_cmd - (v_cmd @ n_t) * n_t
@@ -805,7 +749,7 @@ class BracingController:
             work_frame=TIP_FRAME.format(side=self.working_side),
             work_force=f_on_hand,
             support_frame=TIP_FRAME.format(side=self.support_side) if support_weight > 0 else None,
-            support_normal=self.cal.support_normal_H,
+            support_normal=self.cal.support.n,
             support_mu=cfg.support_mu,
             support_min_normal=cfg.support_min_normal,
             support_weight=support_weight,

@@ -26,7 +26,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import onnx
@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from hal.errors import ConfigError, ShsError
 from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
-from hal.schema import from_dict, load_yaml, to_dict
+from hal.schema import MaxLen, Range, from_dict, load_yaml, to_dict
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, layout_signature
 from policies.wbkr import KeypointFrames
 
@@ -60,6 +60,21 @@ METADATA_OBS_JOINTS = "shs.observation_joint_names"
 METADATA_LAYOUT = "shs.observation_layout"
 """metadata_props key: observation layout name (``shs-143``)."""
 METADATA_WORKING_SIDE = "shs.working_side"
+
+MAX_KP = 2500.0
+"""Largest PD stiffness a manifest may give [Nm/rad]: 25 x the G1's largest reference kp (99),
+the PD layer's default gain cap (`RunnerConfig.max_gain_scale`), which still applies per joint."""
+MAX_KD = 160.0
+"""Largest PD damping a manifest may give [Nm s/rad]: 25 x the G1's largest reference kd (6.3)."""
+MAX_JOINTS = 64
+"""Longest joint list or per-joint mapping read (the G1 has 29)."""
+Stiffness = Annotated[float, Range(0.0, MAX_KP)]
+Damping = Annotated[float, Range(0.0, MAX_KD)]
+JointAngle = Annotated[float, Range(-math.pi, math.pi)]
+"""A joint position [rad] (each joint's own limits are checked against the robot)."""
+ActionScale = Annotated[float, Range(0.0, 2.0, lo_open=True)]
+"""Radians per action unit (typical: 0.25..0.5)."""
+JointNames = Annotated[tuple[str, ...], MaxLen(MAX_JOINTS)]
 
 
 # ---------------------------------------------------------------------------------------
@@ -115,12 +130,12 @@ class NormalizerSpec:
     kind: Literal["mean_std", "baked", "identity"] = "mean_std"
     """``mean_std``: the runtime normalises with `mean` and `std`; ``baked``: the ONNX graph
     normalises (the runtime feeds raw o_t); ``identity``: trained without normalisation."""
-    mean: tuple[float, ...] = ()
-    """Per-element mean (143) in observation units; only for ``mean_std``."""
-    std: tuple[float, ...] = ()
+    mean: Annotated[tuple[Annotated[float, Range(-1e4, 1e4)], ...], MaxLen(1024)] = ()
+    """Per-element mean (143) in observation units (rad, rad/s, m, N...); only for ``mean_std``."""
+    std: Annotated[tuple[Annotated[float, Range(0.0, 1e4, lo_open=True)], ...], MaxLen(1024)] = ()
     """Per-element standard deviation (143), > 0; only for ``mean_std``."""
-    clip: float | None = None
-    """Clip of the normalised observation (None: no clip)."""
+    clip: Annotated[float, Range(0.0, 1000.0, lo_open=True)] | None = None
+    """Clip of the normalised observation [standard deviations] (None: no clip)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -131,7 +146,7 @@ class ActorSpec:
     """ONNX file, relative to the bundle directory."""
     input_name: str = "obs"
     output_name: str = "actions"
-    joint_names: tuple[str, ...]
+    joint_names: JointNames
     """Joints of the actor's output, in output order."""
     normalizer: NormalizerSpec = field(default_factory=NormalizerSpec)
 
@@ -147,7 +162,7 @@ class ActorsSpec:
 @dataclass(frozen=True, kw_only=True)
 class SliceSpec:
     name: str
-    size: int
+    size: Annotated[int, Range(0, 10_000)]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -155,10 +170,11 @@ class ObservationSpec:
     """What the actors observe."""
 
     layout: str = LAYOUT_NAME
-    size: int = OBS_SIZE
-    slices: tuple[SliceSpec, ...] = ()
+    size: Annotated[int, Range(1, 10_000)] = OBS_SIZE
+    """Observation size (must be the layout's: 143)."""
+    slices: Annotated[tuple[SliceSpec, ...], MaxLen(256)] = ()
     """Optional explicit (name, size) list; if given it must equal the runtime's table."""
-    joint_names: tuple[str, ...]
+    joint_names: JointNames
     """Joint order of the q - q0 and dq slices (29 names)."""
     wbkr_frames: KeypointFrames = field(default_factory=KeypointFrames)
 
@@ -167,23 +183,23 @@ class ObservationSpec:
 class ActionSpec:
     """Mapping of the combined action a_t to joint-position targets: q* = q0 + scale * a_t."""
 
-    q0: dict[str, float]
+    q0: Annotated[dict[str, JointAngle], MaxLen(MAX_JOINTS)]
     """Default posture per joint name [rad] (all 29)."""
-    scale: float | dict[str, float]
+    scale: ActionScale | Annotated[dict[str, ActionScale], MaxLen(MAX_JOINTS)]
     """Action scale [rad per action unit]: one value, or per joint name (all 29)."""
-    kp: dict[str, float]
-    """PD stiffness per joint name [Nm/rad] (all 29)."""
-    kd: dict[str, float]
-    """PD damping per joint name [Nm s/rad] (all 29)."""
-    clip: float | None = None
+    kp: Annotated[dict[str, Stiffness], MaxLen(MAX_JOINTS)]
+    """PD stiffness per joint name [Nm/rad] (all 29; at most `MAX_KP`)."""
+    kd: Annotated[dict[str, Damping], MaxLen(MAX_JOINTS)]
+    """PD damping per joint name [Nm s/rad] (all 29; at most `MAX_KD`)."""
+    clip: Annotated[float, Range(0.0, 100.0, lo_open=True)] | None = None
     """|a| is clipped to this before mapping and feedback (None: no clip)."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class RatesSpec:
-    policy_hz: float = 50.0
+    policy_hz: Annotated[float, Range(0.0, 1000.0, lo_open=True)] = 50.0
     """Rate the actors were trained at [Hz]."""
-    pd_hz: float = 200.0
+    pd_hz: Annotated[float, Range(0.0, 10_000.0, lo_open=True)] = 200.0
     """PD (command) rate [Hz]."""
 
 
@@ -192,7 +208,8 @@ class Manifest:
     """The bundle contract (``manifest.yaml``)."""
 
     format: str = BUNDLE_FORMAT
-    version: int = 1
+    version: Annotated[int, Range(1, 1000)] = 1
+    """Bundle format version (`FORMAT_VERSIONS` are read)."""
     name: str = ""
     robot: str
     """Robot description name the policies were trained for."""
@@ -435,17 +452,15 @@ def _check_names(
 def _per_joint(
     value: dict[str, float], desc: RobotDescription, source: str, key: str
 ) -> None:
+    """Every key a robot joint and every joint given (the values are range-checked by the schema)."""
     names = set(desc.joint_names)
-    for n, v in value.items():
+    for n in value:
         if n not in names:
             raise JointNamesError(
                 f"joint '{n}' is not on the robot {desc.name}. Available joints: "
                 + ", ".join(desc.joint_names),
                 source=source, key=f"{key}.{n}", expected="a robot joint name", found=n,
             )
-        if not math.isfinite(v):
-            raise ManifestError("not finite", source=source, key=f"{key}.{n}",
-                                expected="a finite number", found=v)
     missing = [n for n in desc.joint_names if n not in value]
     if missing:
         raise JointNamesError(
@@ -460,9 +475,6 @@ def _check_manifest(m: Manifest, desc: RobotDescription, src: str) -> None:
         raise ManifestError("bundle is for another robot", source=src, key="robot",
                             expected=desc.name, found=m.robot)
     r = m.rates
-    if not (r.policy_hz > 0 and r.pd_hz > 0):
-        raise ManifestError("rates must be > 0", source=src, key="rates",
-                            expected="policy_hz > 0 and pd_hz > 0", found=to_dict(r))
     ratio = r.pd_hz / r.policy_hz
     if abs(ratio - round(ratio)) > 1e-9:
         raise ManifestError("pd_hz must be a whole multiple of policy_hz", source=src,
@@ -504,26 +516,11 @@ def _check_manifest(m: Manifest, desc: RobotDescription, src: str) -> None:
             raise ManifestError("default posture outside the joint limits", source=src,
                                 key=f"action.q0.{n}", expected=f"within [{lo:.3f}, {hi:.3f}] rad",
                                 found=a.q0[n])
+    # Values (finite, in range: gains, scale, clip, rates) are the schema's; here the joints.
     if isinstance(a.scale, dict):
         _per_joint(a.scale, desc, src, "action.scale")
-        scales = a.scale
-    else:
-        scales = dict.fromkeys(desc.joint_names, a.scale)
-    for n, v in scales.items():
-        if not (math.isfinite(v) and v > 0):
-            key = f"action.scale.{n}" if isinstance(a.scale, dict) else "action.scale"
-            raise ManifestError("action scale must be finite and > 0", source=src, key=key,
-                                expected="> 0", found=v)
     for gain in ("kp", "kd"):
-        values = getattr(a, gain)
-        _per_joint(values, desc, src, f"action.{gain}")
-        for n, v in values.items():
-            if v < 0:
-                raise ManifestError("gain must be >= 0", source=src, key=f"action.{gain}.{n}",
-                                    expected=">= 0", found=v)
-    if a.clip is not None and not (math.isfinite(a.clip) and a.clip > 0):
-        raise ManifestError("action clip must be finite and > 0", source=src, key="action.clip",
-                            expected="> 0 or null", found=a.clip)
+        _per_joint(getattr(a, gain), desc, src, f"action.{gain}")
 
 
 def _check_normalizer(n: NormalizerSpec, src: str, key: str) -> None:
@@ -533,27 +530,10 @@ def _check_normalizer(n: NormalizerSpec, src: str, key: str) -> None:
             if arr.shape != (OBS_SIZE,):
                 raise NormalizerError("wrong normaliser size", source=src, key=f"{key}.{name}",
                                       expected=f"{OBS_SIZE} values", found=f"{arr.size} values")
-            bad = np.flatnonzero(~np.isfinite(arr))
-            if bad.size:
-                i = int(bad[0])
-                raise NormalizerError(
-                    f"non-finite normaliser value (observation element {i}: {_element_name(i)};"
-                    f" {bad.size} bad in total)",
-                    source=src, key=f"{key}.{name}[{i}]", expected="a finite number",
-                    found=float(arr[i]),
-                )
-            if name == "std" and np.any(arr <= 0):
-                i = int(np.flatnonzero(arr <= 0)[0])
-                raise NormalizerError(
-                    f"std must be > 0 (observation element {i}: {_element_name(i)})",
-                    source=src, key=f"{key}.std[{i}]", expected="> 0", found=float(arr[i]),
-                )
+            # Finite, std > 0: the schema's ranges (`parse_manifest` names the element).
     elif n.mean or n.std:
         raise NormalizerError(f"mean/std given for a '{n.kind}' normaliser", source=src,
                               key=f"{key}.kind", expected="mean_std (or drop mean/std)", found=n.kind)
-    if n.clip is not None and not (math.isfinite(n.clip) and n.clip > 0):
-        raise NormalizerError("clip must be finite and > 0", source=src, key=f"{key}.clip",
-                              expected="> 0 or null", found=n.clip)
 
 
 def _element_name(i: int) -> str:

@@ -1,59 +1,24 @@
 """The controller contract: `reset(state, context)` and `step(state, command) -> JointTargets`.
 
 A controller runs at the control rate (50 Hz) on the latest `RobotState` and the task command;
-it returns joint-space targets for the 200 Hz PD layer. It sees only what the robot reports
-(no sim ground truth). Exceptions it raises are faults: the runner damps and latches.
+it returns joint-space targets (`hal.types.JointTargets`) for the 200 Hz PD layer. It sees only
+what the robot reports (no sim ground truth). Exceptions it raises are faults: the runner
+damps and latches.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.errors import ConfigError
 from hal.robot.description import NUM_JOINTS, Side
-from hal.types import RobotState
+from hal.types import JointTargets, RobotState
 
 FloatArray = NDArray[np.float64]
-
-
-def _ro(a: object, name: str) -> FloatArray:
-    arr = np.array(a, dtype=np.float64)
-    if arr.shape != (NUM_JOINTS,):
-        raise ValueError(f"JointTargets.{name}: expected shape (29,), found {arr.shape}")
-    arr.flags.writeable = False
-    return arr
-
-
-@dataclass(frozen=True, slots=True)
-class JointTargets:
-    """Desired joint-space targets from a controller, motor order.
-
-    The PD layer turns these into the `JointCommand` it writes: it checks them, clamps them to
-    the joint limits, caps their rate of change, and the safety layer may override them.
-    """
-
-    q: FloatArray
-    """Desired joint positions q* [rad]."""
-    kp: FloatArray
-    """Stiffness [Nm/rad]."""
-    kd: FloatArray
-    """Damping [Nm s/rad]."""
-    tau_ff: FloatArray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
-    """Feedforward torque [Nm]."""
-    dq: FloatArray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
-    """Desired joint velocities [rad/s]."""
-
-    def __post_init__(self) -> None:
-        for name in ("q", "kp", "kd", "tau_ff", "dq"):
-            object.__setattr__(self, name, _ro(getattr(self, name), name))
-
-    def is_finite(self) -> bool:
-        # One reduction per array: a sum is non-finite iff a term is.
-        return math.isfinite(self.q.sum() + self.kp.sum() + self.kd.sum() + self.tau_ff.sum() + self.dq.sum())
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +44,22 @@ class ControllerContext:
     """Control period [s]."""
     q_default: FloatArray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
     """The runtime's default standing pose [rad], motor order."""
+
+
+def check_working_side(context: ControllerContext, built_for: Side) -> None:
+    """Refuse an activation for another working side than the controller was built for.
+
+    Raises:
+        ConfigError: naming `working_side`, the side expected and the side found.
+    """
+    if context.working_side != built_for:
+        raise ConfigError(
+            "working side differs from the one the controller was built for",
+            source="ControllerContext",
+            key="working_side",
+            expected=built_for,
+            found=context.working_side,
+        )
 
 
 @runtime_checkable

@@ -19,57 +19,35 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import onnxruntime as ort
 from numpy.typing import NDArray
-from onnxruntime.capi.onnxruntime_pybind11_state import (
-    Fail,
-    InvalidArgument,
-    InvalidGraph,
-    NoSuchFile,
-    RuntimeException,
-)
-from onnxruntime.capi.onnxruntime_pybind11_state import NotImplemented as OrtNotImplemented
 
+from calibration.surfaces import SurfaceCalibration, SurfacePlane
 from hal.errors import ConfigError, ShsError
 from hal.robot.description import NUM_JOINTS, RobotDescription, default_description
 from hal.robot.pinocchio_model import RobotKinematics
-from hal.schema import require
+from hal.schema import MaxLen, Range, require
 from hal.timing import TimingStats
-from hal.types import RobotState
+from hal.types import JointTargets, RobotState
 from policies.bundle import ACTOR_DIMS, OnnxSignatureError, PolicyBundle, PolicyOutputError
-from policies.controller import ControllerContext, JointTargets, TaskCommand
+from policies.controller import ControllerContext, TaskCommand
 from policies.observation import OBS_SIZE, ObservationBuilder
-from policies.wbkr import K_STAR_SIZE, HeadingFrame, Wbkr
+from policies.wbkr import K_STAR_SIZE, K_T_SIZE, HeadingFrame, Wbkr, k_part
 
 FloatArray = NDArray[np.float64]
-_ORT_LOAD_ERRORS = (
-    Fail, InvalidArgument, InvalidGraph, NoSuchFile, OrtNotImplemented, RuntimeException,
-    RuntimeError,
-)
 Vec3 = tuple[float, float, float]
+JointAngle = Annotated[float, Range(-math.pi, math.pi)]
+"""A joint position [rad] (the G1's joint ranges lie within [-pi, pi])."""
+QuatComponent = Annotated[float, Range(-1.0, 1.0)]
+KeypointCoord = Annotated[float, Range(-5.0, 5.0)]
+"""A WBKR keypoint coordinate in {H} [m] (the robot is within a few metres of the {H} origin)."""
 
 
-@dataclass(frozen=True, kw_only=True)
-class SurfaceCalibration:
-    """Support-surface calibration the policies observe (until the calibration store exists).
-
-    The defaults are the default sim scene's support panel seen from the start pose.
-    """
-
-    d_hat: float = 0.5
-    """Distance from the {H} origin to the support-surface plane, along its normal [m]."""
-    n_S_H: Vec3 = (-1.0, 0.0, 0.0)
-    """Support-surface outward unit normal in {H}."""
-
-    def validate(self, source: str) -> None:
-        require(math.isfinite(self.d_hat) and self.d_hat > 0, "must be a finite distance > 0",
-                source=source, key="d_hat", found=self.d_hat)
-        norm = float(np.linalg.norm(self.n_S_H))
-        require(abs(norm - 1.0) < 1e-3, "must be a unit vector", source=source, key="n_S_H",
-                expected="|n| = 1", found=self.n_S_H)
+DEFAULT_SCENE_CALIBRATION = SurfaceCalibration(support=SurfacePlane(normal_H=(-1.0, 0.0, 0.0), distance=0.5))
+"""The default sim scene's support panel seen from the start pose (tests and the sim only)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -80,11 +58,11 @@ class SupportReference:
     flat on the floor) whose WBKR is computed with {H} at its own pelvis yaw and foot midpoint.
     """
 
-    joint_q: tuple[float, ...] = ()
+    joint_q: Annotated[tuple[JointAngle, ...], MaxLen(NUM_JOINTS)] = ()
     """Support configuration joints [rad], motor order (29); empty: the bundle's q0."""
-    base_quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    base_quat_wxyz: tuple[QuatComponent, QuatComponent, QuatComponent, QuatComponent] = (1.0, 0.0, 0.0, 0.0)
     """Pelvis attitude of the support configuration (e.g. a forward lean)."""
-    k_star: tuple[float, ...] = ()
+    k_star: Annotated[tuple[KeypointCoord, ...], MaxLen(K_STAR_SIZE)] = ()
     """k* (18) [m], {H}; overrides the configuration when given."""
 
     def validate(self, source: str) -> None:
@@ -98,7 +76,7 @@ class SupportReference:
 class DualPolicyConfig:
     """Configuration of the dual-policy controller."""
 
-    calibration: SurfaceCalibration = field(default_factory=SurfaceCalibration)
+    calibration: SurfaceCalibration = field(default_factory=lambda: DEFAULT_SCENE_CALIBRATION)
     support: SupportReference = field(default_factory=SupportReference)
 
 
@@ -135,8 +113,13 @@ class ActorSession:
             self.session = ort.InferenceSession(
                 str(info.path), sess_options=session_options(), providers=["CPUExecutionProvider"]
             )
-        except _ORT_LOAD_ERRORS as exc:
-            raise OnnxSignatureError(f"onnxruntime cannot load the model: {exc}",
+        except Exception as exc:
+            # ONNX Runtime's own exception types (Fail, InvalidGraph, ...) are not public API.
+            # The arguments are ours and the bundle loader has checked the file, the graph, the
+            # opset and the signature, so anything raised here is ONNX Runtime refusing the
+            # model: a bundle error naming the file, with the cause chained.
+            first = str(exc).strip().partition("\n")[0]
+            raise OnnxSignatureError(f"onnxruntime cannot load the model: {type(exc).__name__}: {first}",
                                      source=str(info.path), key="graph") from exc
         norm = bundle.normalizer(actor)
         self.mean: FloatArray | None = None
@@ -272,12 +255,12 @@ class DualPolicyController:
             )
         heading = self.wbkr.heading_from_imu(state.imu_quat)
         cal = self.config.calibration
-        self.builder.activate(heading, self.k_star, np.array(cal.n_S_H), cal.d_hat)
+        self.builder.activate(heading, self.k_star, cal.support.n, cal.support.distance)
         self.action[:] = 0.0
         # Working hand at activation, {H}: the target when no task command is given.
-        kt = np.zeros(21)
+        kt = np.zeros(K_T_SIZE)
         self.wbkr.measured(state.q, state.imu_quat, heading, kt)
-        self._hand_H[:] = kt[18:21] + kt[0:3]  # r_w,hand + s: foot midpoint is the {H} origin
+        self._hand_H[:] = kt[k_part("r_w_hand")] + kt[k_part("s")]  # foot midpoint is the {H} origin
         self.heading = heading
 
     def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:

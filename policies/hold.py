@@ -10,6 +10,7 @@ measured joint angles and IMU attitude, so the PD terms only correct deviations.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import pinocchio as pin
@@ -18,31 +19,32 @@ from numpy.typing import NDArray
 from hal.robot.description import RobotDescription, default_description
 from hal.robot.pinocchio_model import RobotKinematics
 from hal.robot.statics import solve_standing_statics
-from hal.schema import require
-from hal.types import RobotState
-from policies.controller import ControllerContext, JointTargets, TaskCommand
+from hal.schema import Range, check_declared
+from hal.types import JointTargets, RobotState
+from policies.controller import ControllerContext, TaskCommand
 
 FloatArray = NDArray[np.float64]
+GainScale = Annotated[float, Range(0.0, 25.0, lo_open=True)]
+"""A multiple of the G1 reference gains (the PD layer caps gains at `RunnerConfig.max_gain_scale`, 25)."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class HoldGains:
     """Hold stiffness as multiples of the reference gains (kd scales with sqrt(kp) ratio x kd_ratio)."""
 
-    legs_kp_scale: float = 2.0
+    legs_kp_scale: GainScale = 2.0
     """Hips and knees."""
-    ankles_kp_scale: float = 10.0
+    ankles_kp_scale: GainScale = 10.0
     """Ankle pitch/roll: must beat the inverted-pendulum toppling stiffness."""
-    waist_kp_scale: float = 2.0
-    arms_kp_scale: float = 1.0
-    kd_scale: float = 2.0
+    waist_kp_scale: GainScale = 2.0
+    arms_kp_scale: GainScale = 1.0
+    kd_scale: GainScale = 2.0
     """Damping multiple applied on top of sqrt(kp scale) (keeps the damping ratio sensible)."""
     feedforward: bool = True
     """Add the quasi-static gravity/contact torques."""
 
     def validate(self, source: str) -> None:
-        for k in ("legs_kp_scale", "ankles_kp_scale", "waist_kp_scale", "arms_kp_scale", "kd_scale"):
-            require(getattr(self, k) > 0, "must be > 0", source=source, key=k, found=getattr(self, k))
+        check_declared(self, source)  # built in code: the declared ranges are checked here
 
     def gains(self, desc: RobotDescription) -> tuple[FloatArray, FloatArray]:
         """(kp, kd) per joint, motor order."""

@@ -14,71 +14,65 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from hal.errors import ConfigError
-from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
+from calibration.surfaces import SurfaceCalibration
+from hal.mathutil import smoothstep
+from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description, quat_to_matrix
 from hal.robot.pinocchio_model import RobotKinematics
 from hal.robot.statics import solve_standing_statics
-from hal.schema import require
-from hal.types import RobotState
+from hal.schema import Range, check_declared, require
+from hal.types import JointTargets, RobotState
 from policies.bracing import (
     TIP_FRAME,
-    SurfaceCalibration,
+    PhaseTime,
     add_tip_frames,
     make_arm,
-    smoothstep,
     solve_arm_ik,
     state_in_H,
-    yaw_of,
 )
-from policies.controller import ControllerContext, JointTargets, TaskCommand
+from policies.controller import ControllerContext, TaskCommand, check_working_side
+from policies.hold import GainScale
+from policies.wbkr import yaw_of
 
 FloatArray = NDArray[np.float64]
+Depth = Annotated[float, Range(-0.2, 0.2)]
+"""A target depth behind the calibrated surface [m] (negative: in front of it)."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class ModularConfig:
     """Modular baseline settings."""
 
-    legs_kp_scale: float = 2.0
-    ankles_kp_scale: float = 10.0
-    waist_kp_scale: float = 4.0
-    arm_kp_scale: float = 4.0
+    legs_kp_scale: GainScale = 2.0
+    ankles_kp_scale: GainScale = 10.0
+    waist_kp_scale: GainScale = 4.0
+    arm_kp_scale: GainScale = 4.0
     """Working arm (same as the bracing controller's)."""
-    kd_scale: float = 2.0
-    kp_force: float = 5e-4
+    kd_scale: GainScale = 2.0
+    kp_force: Annotated[float, Range(0.0, 0.01)] = 5e-4
     """PI proportional gain: target depth per newton of error [m/N]."""
-    ki_force: float = 4e-3
+    ki_force: Annotated[float, Range(0.0, 0.1)] = 4e-3
     """PI integral gain [m/(N s)]."""
-    depth_limits: tuple[float, float] = (-0.03, 0.12)
+    depth_limits: tuple[Depth, Depth] = (-0.03, 0.12)
     """Clamp of the PI target depth behind the calibrated surface [m] (anti-windup)."""
-    force_filter_hz: float = 10.0
+    force_filter_hz: Annotated[float, Range(0.0, 1000.0, lo_open=True)] = 10.0
     """First-order low-pass on the measured normal force [Hz]."""
-    force_margin: float = 1.0
+    force_margin: Annotated[float, Range(0.0, 20.0)] = 1.0
     """Aim this much above a non-zero command [N] (as the bracing controller does)."""
-    t_ready: float = 1.5
+    t_ready: PhaseTime = 1.5
     """Working hand to a point `approach_gap` off the surface before the first command [s]."""
-    t_reach: float = 1.0
-    approach_gap: float = 0.05
-    ik_iterations: int = 2
+    t_reach: PhaseTime = 1.0
+    approach_gap: Annotated[float, Range(0.0, 0.5)] = 0.05
+    """Hand-to-surface gap before the first command [m]."""
+    ik_iterations: Annotated[int, Range(1, 100)] = 2
 
     def validate(self, source: str) -> None:
-        for key in (
-            "legs_kp_scale",
-            "ankles_kp_scale",
-            "waist_kp_scale",
-            "arm_kp_scale",
-            "kd_scale",
-            "force_filter_hz",
-            "t_ready",
-            "t_reach",
-        ):
-            v = getattr(self, key)
-            require(v > 0, "must be > 0", source=source, key=key, found=v)
+        check_declared(self, source)  # built in code: the declared ranges are checked here
         require(
             self.depth_limits[0] < self.depth_limits[1],
             "need low < high",
@@ -104,6 +98,7 @@ class ModularController:
         self.cfg = config or ModularConfig()
         self.cfg.validate("ModularConfig")
         self.cal = calibration
+        self.cal_task = calibration.plane("task")  # these controllers push on a task surface
         self.desc = desc or default_description()
         self.kin = RobotKinematics.build(self.desc)
         tips = add_tip_frames(self.kin)
@@ -146,17 +141,10 @@ class ModularController:
         self.f_meas = 0.0
 
     def reset(self, state: RobotState, context: ControllerContext) -> None:
-        if context.working_side != self.side:
-            raise ConfigError(
-                "working side differs from the one the controller was built for",
-                source="ControllerContext",
-                key="working_side",
-                expected=self.side,
-                found=context.working_side,
-            )
+        check_working_side(context, self.side)
         self.dt = context.control_dt
         self._reset(np.array(state.q))
-        self.yaw0 = yaw_of(state.imu_quat)
+        self.yaw0 = yaw_of(quat_to_matrix(state.imu_quat))
 
     @property
     def ready_time(self) -> float:
@@ -164,7 +152,7 @@ class ModularController:
         return self.cfg.t_ready
 
     def _target_on_plane(self, p_H: FloatArray, gap: float) -> FloatArray:
-        n, d = self.cal.task_normal_H, self.cal.task_distance
+        n, d = self.cal_task.n, self.cal_task.distance
         p = p_H - (n @ p_H + d) * n
         return np.asarray(p + (self.arm.radius + gap) * n)
 
@@ -173,7 +161,7 @@ class ModularController:
         if state.wrench is None:
             return 0.0
         R = self.kin.data.oMf[self.ft_id].rotation
-        return float(self.cal.task_normal_H @ (R @ np.asarray(state.wrench.force)))
+        return float(self.cal_task.n @ (R @ np.asarray(state.wrench.force)))
 
     def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:
         c = self.cfg
@@ -186,7 +174,7 @@ class ModularController:
         self.f_filt += a_f * (f - self.f_filt)
         self.f_meas = self.f_filt
         q_ref = self.pose.copy()
-        axis = -self.cal.task_normal_H
+        axis = -self.cal_task.n
         has_cmd = command is not None and command.p_hand_H is not None and self.t >= c.t_ready
         if self.t < c.t_ready or not has_cmd:
             # Arms to the default pose, then hold; the PI loop is idle.
@@ -231,6 +219,6 @@ class ModularController:
             )
             q_ref[self.arm.idx] = self.q_arm
         # Standing statics with the measured hand force (the surface pushes along its normal).
-        ext = {self.tip_frame: max(self.f_filt, 0.0) * self.cal.task_normal_H}
+        ext = {self.tip_frame: max(self.f_filt, 0.0) * self.cal_task.n}
         tau = solve_standing_statics(self.kin, qp, ext).tau
         return JointTargets(q=q_ref + tau / self.kp, kp=self.kp, kd=self.kd, tau_ff=np.zeros(NUM_JOINTS))

@@ -11,31 +11,41 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 from numpy.typing import NDArray
 
+from calibration.surfaces import SurfaceCalibration, SurfacePlane
 from hal.errors import ConfigError
 from hal.robot.description import RobotDescription
-from hal.schema import require
+from hal.schema import Range, check_declared
 from policies.bundle import PolicyBundle, load_bundle
 from policies.controller import TaskCommand
-from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference, SurfaceCalibration
+from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
 from policies.wbkr import HeadingFrame
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
+WorldCoord = Annotated[float, Range(-100.0, 100.0)]
+"""A world coordinate [m]."""
+HCoord = Annotated[float, Range(-5.0, 5.0)]
+"""A coordinate in {H} [m] (the hands reach within a few metres of the {H} origin)."""
+Direction = Annotated[float, Range(-1.0, 1.0)]
+"""A component of a unit vector."""
+HandForce = Annotated[float, Range(0.0, 500.0)]
+"""A target working-hand normal force [N]."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class StaticHandTask:
     """A constant working-hand position-force command in {H} (a callable ``task(t)``)."""
 
-    p_hand_H: Vec3
+    p_hand_H: tuple[HCoord, HCoord, HCoord]
     """Target working-hand position in {H} [m]."""
-    force: float = 15.0
+    force: HandForce = 15.0
     """Target normal force on the task surface [N]."""
-    normal_H: Vec3 = (-1.0, 0.0, 0.0)
+    normal_H: tuple[Direction, Direction, Direction] = (-1.0, 0.0, 0.0)
     """Task-surface outward unit normal in {H}."""
     _p: FloatArray = field(init=False, repr=False, compare=False)
     _n: FloatArray = field(init=False, repr=False, compare=False)
@@ -64,7 +74,7 @@ def surface_calibration(
         raise ConfigError("the robot is behind the support surface", key="support_surface",
                           expected="the {H} origin on the normal's side", found=d)
     n_H = heading.vector_to_H(n)
-    return SurfaceCalibration(d_hat=d, n_S_H=(float(n_H[0]), float(n_H[1]), float(n_H[2])))
+    return SurfaceCalibration(support=SurfacePlane(normal_H=(float(n_H[0]), float(n_H[1]), float(n_H[2])), distance=d))
 
 
 def surface_target(
@@ -84,20 +94,19 @@ def surface_target(
 class SceneSurfaces:
     """The two panels and the start pose, world frame (from the sim scene or a site survey)."""
 
-    task_center: Vec3
-    task_normal: Vec3
-    support_center: Vec3
-    support_normal: Vec3
-    start_xy: tuple[float, float] = (0.0, 0.0)
+    task_center: tuple[WorldCoord, WorldCoord, WorldCoord]
+    task_normal: tuple[Direction, Direction, Direction]
+    support_center: tuple[WorldCoord, WorldCoord, WorldCoord]
+    support_normal: tuple[Direction, Direction, Direction]
+    start_xy: tuple[WorldCoord, WorldCoord] = (0.0, 0.0)
     """Foot midpoint at start [m]."""
-    start_yaw: float = 0.0
+    start_yaw: Annotated[float, Range(-math.pi, math.pi)] = 0.0
     """Heading at start [rad]."""
-    force: float = 15.0
+    force: HandForce = 15.0
     """Target working-hand force [N]."""
 
     def validate(self, source: str) -> None:
-        require(math.isfinite(self.force) and self.force >= 0, "must be >= 0", source=source,
-                key="force", found=self.force)
+        check_declared(self, source)  # built in code (from the sim scene or a site survey)
 
 
 def check_runtime_match(

@@ -51,6 +51,12 @@ K_STAR_PARTS: tuple[str, ...] = ("s", "r_tor", "r_s_sh", "r_w_sh", "r_s_el", "r_
 K_T_PARTS: tuple[str, ...] = (*K_STAR_PARTS, "r_w_hand")
 
 
+def k_part(name: str) -> slice:
+    """Slice of the named 3-D part of k_t (`K_T_PARTS`; k*'s parts sit at the same offsets)."""
+    i = K_T_PARTS.index(name)
+    return slice(3 * i, 3 * i + 3)
+
+
 @dataclass(frozen=True, kw_only=True)
 class KeypointFrames:
     """Pinocchio frame names of the WBKR keypoints; ``{side}`` is replaced by left/right.

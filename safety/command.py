@@ -14,32 +14,13 @@ command within every bound, and rate-limited against the previous one.
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 from numpy.typing import NDArray
 
 from hal.robot.description import RobotDescription
-from hal.types import JointCommand, RobotState
+from hal.types import JointCommand, JointTargets, RobotState
 
 FloatArray = NDArray[np.float64]
-
-
-class Targets(Protocol):
-    """What a controller asks for (`policies.controller.JointTargets` has this shape)."""
-
-    @property
-    def q(self) -> FloatArray: ...
-    @property
-    def dq(self) -> FloatArray: ...
-    @property
-    def kp(self) -> FloatArray: ...
-    @property
-    def kd(self) -> FloatArray: ...
-    @property
-    def tau_ff(self) -> FloatArray: ...
-
-    def is_finite(self) -> bool: ...
 
 
 class CommandSanitiser:
@@ -71,7 +52,7 @@ class CommandSanitiser:
         self.max_step = max_step
         self.damping_kd = damping_kd
         self._last_q: FloatArray | None = None
-        self._last: tuple[Targets, JointCommand] | None = None
+        self._last: tuple[JointTargets, JointCommand] | None = None
 
     def reset(self, q: FloatArray | None = None) -> None:
         """Forget the previous command; with `q` [rad], rate-limit the next one from there."""
@@ -83,7 +64,7 @@ class CommandSanitiser:
         """The last position targets written [rad] (None after a reset without a pose)."""
         return self._last_q
 
-    def command(self, targets: Targets) -> JointCommand | None:
+    def command(self, targets: JointTargets) -> JointCommand | None:
         """The command for `targets`, or None if they are not finite (rejected as a whole)."""
         if self._last is not None and self._last[0] is targets:
             # Same targets object as last tick and already reached (not rate-limited): reuse.

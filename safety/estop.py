@@ -12,10 +12,15 @@ import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal, TextIO
+from typing import Annotated, Any, Literal, TextIO
 
-from hal.schema import require
+from hal.schema import MaxLen, check_declared, require
 from safety.supervisor import EStop
+
+Endpoint = Annotated[str, MaxLen(256)]
+"""A Zenoh endpoint, e.g. tcp/192.168.123.10:7447."""
+MAX_ENDPOINTS = 16
+"""Most endpoints a Zenoh session is given to connect to or listen on."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -24,17 +29,18 @@ class ZenohEStopConfig:
 
     enabled: bool = False
     """Off by default: the runtime opens no network session unless asked to."""
-    key: str = "shs/control/estop"
+    key: Annotated[str, MaxLen(256)] = "shs/control/estop"
     """Key expression to subscribe to."""
     mode: Literal["peer", "client"] = "peer"
-    connect: tuple[str, ...] = ()
+    connect: Annotated[tuple[Endpoint, ...], MaxLen(MAX_ENDPOINTS)] = ()
     """Endpoints to connect to, e.g. tcp/192.168.123.10:7447."""
-    listen: tuple[str, ...] = ()
+    listen: Annotated[tuple[Endpoint, ...], MaxLen(MAX_ENDPOINTS)] = ()
     """Endpoints to listen on, e.g. tcp/0.0.0.0:7447."""
     multicast_scouting: bool = True
     """Discover peers by UDP multicast (disable for loopback tests and locked-down networks)."""
 
     def validate(self, source: str) -> None:
+        check_declared(self, source)  # also built from command-line flags (`shs-run --zenoh-connect`)
         require(
             bool(self.key.strip("/")), "must be a non-empty key expression", source=source, key="key", found=self.key
         )

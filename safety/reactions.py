@@ -5,34 +5,13 @@ Damping and passive are single commands (`JointCommand.damping`, `JointCommand.p
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.types import JointCommand
+from hal.mathutil import smoothstep
+from hal.types import JointCommand, JointTargets
 
 FloatArray = NDArray[np.float64]
-
-
-def smoothstep(x: float) -> float:
-    """Quintic 0->1 blend with zero velocity and acceleration at both ends."""
-    x = min(max(x, 0.0), 1.0)
-    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
-
-
-@dataclass(frozen=True, slots=True)
-class Gains:
-    """Joint-space PD targets, motor order."""
-
-    q: FloatArray
-    """Position targets [rad]."""
-    kp: FloatArray
-    """Stiffness [Nm/rad]."""
-    kd: FloatArray
-    """Damping [Nm s/rad]."""
-    tau_ff: FloatArray
-    """Feedforward [Nm]."""
 
 
 class SoftStop:
@@ -61,7 +40,7 @@ class SoftStop:
     def __init__(
         self,
         start: JointCommand,
-        hold: Gains,
+        hold: JointTargets,
         working: NDArray[np.intp],
         supporting: NDArray[np.intp],
         *,
@@ -69,9 +48,7 @@ class SoftStop:
         withdraw_ticks: int,
         blend_ticks: int,
     ) -> None:
-        self.start = Gains(
-            q=np.array(start.q), kp=np.array(start.kp), kd=np.array(start.kd), tau_ff=np.array(start.tau_ff)
-        )
+        self.start = JointTargets(q=start.q, kp=start.kp, kd=start.kd, tau_ff=start.tau_ff)
         self.hold = hold
         self.braced = braced
         self.withdraw_ticks = withdraw_ticks
@@ -89,7 +66,7 @@ class SoftStop:
     def done(self, k: int) -> bool:
         return k >= self.total_ticks
 
-    def at(self, k: int) -> Gains:
+    def at(self, k: int) -> JointTargets:
         """Targets `k` PD ticks after entry."""
         if self.braced:
             w, b = self.withdraw_ticks, self.blend_ticks
@@ -98,7 +75,7 @@ class SoftStop:
             a = np.full(3, smoothstep(k / self.blend_ticks))
         alpha = a[self._group]
         s, h = self.start, self.hold
-        return Gains(
+        return JointTargets(
             q=s.q + alpha * (h.q - s.q),
             kp=s.kp + alpha * (h.kp - s.kp),
             kd=s.kd + alpha * (h.kd - s.kd),

@@ -6,12 +6,13 @@ Every PD tick the runner calls the supervisor twice:
    state fault skips the controller), and
 2. `check_command(state, command, tick)` on the command about to be written.
 
-Each `Watchdog` returns a `Verdict` (a level, a reason and the values that led to it). The
-supervisor keeps the most severe level seen since the last operator `reset()`: verdicts latch,
-so a fault that clears by itself does not release the robot. Watchdogs whose quantity recovers
+Each `Watchdog` returns a `Verdict` (a level, a typed `FaultKind`, a reason for people and the
+values that led to it); code decides on the kind, never on the reason text. The supervisor
+keeps the most severe level seen since the last operator `reset()`: verdicts latch, so a fault
+that clears by itself does not release the robot. Watchdogs whose quantity recovers
 (temperature, torque) apply hysteresis to their own level, and keep that memory through a reset:
 a reset while a motor is still hot re-latches at once. Every change of a watchdog's level is an
-`Event` with the tick, the watchdog, the values and the runner's reaction.
+`Event` with the tick, the watchdog, the kind, the values and the runner's reaction.
 
 E-stop inputs (keyboard, Zenoh, remote) go through `EStop`, which any thread may trigger; the
 next `check_state` latches damping. A watchdog that raises is itself a fault (damping).
@@ -64,16 +65,91 @@ class Phase(enum.Enum):
     """On the command about to be written."""
 
 
+class FaultKind(enum.Enum):
+    """What a verdict is about: one kind per fault of the watchdog table in docs/safety.md.
+
+    The value is what summaries, events and recordings carry (`"kind": "tilt"`). The reason text
+    beside it is for people: nothing decides on it.
+    """
+
+    NONE = "none"
+    """No fault: an OK verdict, a level that cleared, an operator reset."""
+    STALE_STATE = "stale_state"
+    """No fresh state (the robot tick does not advance)."""
+    NON_FINITE = "non_finite"
+    """NaN/Inf in the state."""
+    IMPLAUSIBLE_READING = "implausible_reading"
+    """A reading that cannot be true: non-unit quaternion, battery outside [0, 1], a joint far
+    beyond its range, a temperature outside the plausible range."""
+    TILT = "tilt"
+    """Pelvis tilt beyond the limit (a fall)."""
+    BODY_RATE = "body_rate"
+    """Pelvis angular rate beyond the limit."""
+    JOINT_VELOCITY = "joint_velocity"
+    """A joint velocity beyond the limit (runaway)."""
+    PELVIS_DROP = "pelvis_drop"
+    """Pelvis too low above the feet (a fall or collapse)."""
+    JOINT_LIMIT = "joint_limit"
+    """A measured joint near or beyond its limit."""
+    TORQUE = "torque"
+    """Torque utilisation (per joint, or the per-arm rho_r)."""
+    TEMPERATURE = "temperature"
+    """Motor winding or casing temperature, measured or predicted."""
+    MOTOR_ERROR = "motor_error"
+    """Motor error bits."""
+    BATTERY = "battery"
+    """Low battery."""
+    NON_FINITE_TARGETS = "non_finite_targets"
+    """Targets rejected as non-finite, or no valid command to write."""
+    TARGETS_EXPIRED = "targets_expired"
+    """No new controller targets within the expiry."""
+    CONTROLLER_OVERRUN = "controller_overrun"
+    """Controller steps over their budget."""
+    LOOP_OVERRUN = "loop_overrun"
+    """PD ticks late in a row."""
+    CONTROLLER_ERROR = "controller_error"
+    """The controller raised."""
+    WATCHDOG_ERROR = "watchdog_error"
+    """A watchdog raised."""
+    ESTOP = "estop"
+    """Emergency stop (keyboard, Zenoh, remote, any thread)."""
+    SIGNAL = "signal"
+    """Ctrl-C or SIGTERM."""
+    EXCEPTION = "exception"
+    """An exception in the loop or while damping at exit."""
+    RESET_REFUSED = "reset_refused"
+    """An operator reset refused (a fault persists, or the engage check failed)."""
+
+    @property
+    def is_fall(self) -> bool:
+        """The robot fell (or is falling): tilt or pelvis drop."""
+        return self in FALL_KINDS
+
+
+FALL_KINDS = frozenset({FaultKind.TILT, FaultKind.PELVIS_DROP})
+"""Fault kinds that mean the robot fell; a run "fell" when one of them was a fault."""
+
+
 @dataclass(frozen=True, slots=True)
 class Verdict:
-    """One watchdog's judgement of one tick."""
+    """One watchdog's judgement of one tick.
+
+    Every verdict above OK names its `kind` (a verdict without one is refused on construction).
+    """
 
     level: Level
     reason: str = ""
+    """For people: what happened, with the numbers."""
     values: Mapping[str, Any] = field(default_factory=dict)
     """The numbers behind the verdict (plain floats, ints and strings)."""
     derate: float = 1.0
     """With `Level.DERATE`: the scale in (0, 1] this watchdog asks for."""
+    kind: FaultKind = FaultKind.NONE
+    """What the verdict is about (required above OK)."""
+
+    def __post_init__(self) -> None:
+        if self.level is not Level.OK and self.kind is FaultKind.NONE:
+            raise ValueError(f"a {self.level.name} verdict needs a FaultKind ({self.reason!r})")
 
 
 OK = Verdict(Level.OK)
@@ -92,11 +168,14 @@ class Event:
     values: Mapping[str, Any]
     reaction: str
     """The runner's reaction after this event (the latched level's `REACTION`)."""
+    kind: FaultKind = FaultKind.NONE
+    """What the new level is about (NONE when it cleared)."""
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "tick": self.tick,
             "watchdog": self.watchdog,
+            "kind": self.kind.value,
             "level": self.level.name.lower(),
             "previous": self.previous.name.lower(),
             "reason": self.reason,
@@ -195,6 +274,10 @@ class Supervisor:
         self.latched_reason: str = ""
         self.latched_source: str = ""
         """The watchdog (or trip source) behind the latched level."""
+        self.latched_kind: FaultKind = FaultKind.NONE
+        """The kind of the verdict behind the latched level."""
+        self._fault_kinds: dict[FaultKind, None] = {}
+        """Kinds seen at SOFT_STOP or worse since the start of the run (in order; resets keep them)."""
         self.derate: float = 1.0
         """Lowest derate scale asked for since the last reset (1 = no derate)."""
         self.trips = 0
@@ -206,7 +289,8 @@ class Supervisor:
         """Run the state-phase watchdogs (and the e-stop); return the latched level."""
         if self.estop.engaged and self._levels.get("estop", Level.OK) is not Level.DAMP:
             src = ", ".join(self.estop.sources) or "unknown"
-            self._record(tick, "estop", Verdict(Level.DAMP, f"emergency stop ({src})", {"source": src}))
+            v = Verdict(Level.DAMP, f"emergency stop ({src})", {"source": src}, kind=FaultKind.ESTOP)
+            self._record(tick, "estop", v)
         for w, gate in self._state_wd:
             if self._run(w, state, None, tick) >= Level.DAMP and gate:
                 break  # a broken state is not judged further (and never reaches a filter)
@@ -227,12 +311,14 @@ class Supervisor:
         try:
             v = w.check(state, command, tick)
         except Exception as exc:  # a broken watchdog is a fault, never a silent pass
-            v = Verdict(Level.DAMP, f"watchdog failed: {type(exc).__name__}: {exc}")
+            v = Verdict(Level.DAMP, f"watchdog failed: {type(exc).__name__}: {exc}", kind=FaultKind.WATCHDOG_ERROR)
         level = v.level
         if level is not self._levels[w.name]:
             self._record(tick, w.name, v)
         elif level is Level.DERATE and v.derate < self.derate:
             self.derate = max(v.derate, 0.0)
+        elif level >= Level.SOFT_STOP:
+            self._fault_kinds[v.kind] = None  # same level, maybe another kind (gyro, then tilt)
         return level
 
     def _record(self, tick: int, source: str, v: Verdict) -> None:
@@ -244,9 +330,12 @@ class Supervisor:
             self.latched = v.level
             self.latched_source = source
             self.latched_reason = f"{source}: {v.reason}"
+            self.latched_kind = v.kind
+        if v.level >= Level.SOFT_STOP:
+            self._fault_kinds[v.kind] = None
         if v.level is Level.DERATE and v.derate < self.derate:
             self.derate = max(v.derate, 0.0)
-        event = Event(tick, source, v.level, prev, v.reason, dict(v.values), REACTION[self.latched])
+        event = Event(tick, source, v.level, prev, v.reason, dict(v.values), REACTION[self.latched], v.kind)
         self._new.append(event)
         if len(self.events) < self._max_events:
             self.events.append(event)
@@ -254,9 +343,18 @@ class Supervisor:
             self.events_dropped += 1
 
     # -- from outside the watchdogs --------------------------------------------------------
-    def trip(self, tick: int, source: str, level: Level, reason: str, values: Mapping[str, Any] | None = None) -> None:
+    def trip(
+        self,
+        tick: int,
+        source: str,
+        level: Level,
+        reason: str,
+        values: Mapping[str, Any] | None = None,
+        *,
+        kind: FaultKind,
+    ) -> None:
         """Raise the latched level from outside a watchdog (exceptions, signals); loop thread only."""
-        self._record(tick, source, Verdict(level, reason, values or {}))
+        self._record(tick, source, Verdict(level, reason, values or {}, kind=kind))
 
     def reset(self, tick: int = 0) -> None:
         """Operator reset: release the e-stop, clear the latch and every watchdog's counts.
@@ -271,6 +369,7 @@ class Supervisor:
         self.latched = Level.OK
         self.latched_reason = ""
         self.latched_source = ""
+        self.latched_kind = FaultKind.NONE
         self.derate = 1.0
         self.resets += 1
         event = Event(tick, "operator", Level.OK, Level.OK, "reset", {}, REACTION[Level.OK])
@@ -287,6 +386,16 @@ class Supervisor:
         return out
 
     @property
+    def fault_kinds(self) -> tuple[FaultKind, ...]:
+        """Every kind that was a fault (SOFT_STOP or worse) in this run, first seen first."""
+        return tuple(self._fault_kinds)
+
+    @property
+    def fell(self) -> bool:
+        """A fall-type fault (`FALL_KINDS`) happened in this run."""
+        return any(k.is_fall for k in self._fault_kinds)
+
+    @property
     def levels(self) -> dict[str, Level]:
         """Current (unlatched) level per watchdog."""
         return dict(self._levels)
@@ -294,10 +403,12 @@ class Supervisor:
     def summary(self) -> dict[str, Any]:
         return {
             "latched": self.latched.name.lower(),
+            "kind": self.latched_kind.value,
             "reason": self.latched_reason,
             "reaction": REACTION[self.latched],
             "derate": self.derate,
             "trips": self.trips,
+            "fault_kinds": [k.value for k in self._fault_kinds],
             "resets": self.resets,
             "levels": {k: v.name.lower() for k, v in self._levels.items()},
             "watchdogs": [w.name for w in self.watchdogs],

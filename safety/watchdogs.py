@@ -17,10 +17,10 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.robot.description import RobotDescription, Side, default_description
-from hal.types import JointCommand, RobotState
+from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
+from hal.types import JOINT_ARRAYS, STATE_ARRAY_SHAPES, STATE_ARRAY_SIZE, JointCommand, RobotState
 from safety.config import SafetyConfig
-from safety.supervisor import OK, EStop, Level, LoopStatus, Phase, Supervisor, Verdict, Watchdog
+from safety.supervisor import OK, EStop, FaultKind, Level, LoopStatus, Phase, Supervisor, Verdict, Watchdog
 from safety.thermal import WindingPredictor
 
 FloatArray = NDArray[np.float64]
@@ -114,9 +114,15 @@ class StaleState:
                 Level.DAMP,
                 f"no fresh state for {self.stale} ticks (robot tick {state.tick}, limit {self.limit})",
                 {"stale_ticks": self.stale, "robot_tick": state.tick},
+                kind=FaultKind.STALE_STATE,
             )
         if self.stale >= self.warn:
-            return Verdict(Level.WARN, f"no fresh state for {self.stale} ticks", {"stale_ticks": self.stale})
+            return Verdict(
+                Level.WARN,
+                f"no fresh state for {self.stale} ticks",
+                {"stale_ticks": self.stale},
+                kind=FaultKind.STALE_STATE,
+            )
         return OK
 
     def reset(self) -> None:
@@ -130,13 +136,12 @@ class StateFinite:
     phase = Phase.STATE
     gate = True
     """A broken state is not judged further this tick (and never reaches a filter)."""
-    _FIELDS = ("q", "dq", "tau_est", "temperature", "imu_quat", "imu_gyro", "imu_acc")
+    _FIELDS = tuple(STATE_ARRAY_SHAPES)
 
     def __init__(self, cfg: SafetyConfig) -> None:
         self.tol = cfg.state.quat_norm_tolerance
-        n = 29 * 3 + 58 + 10
-        self._buf = np.empty(n)
-        self._ones = np.ones(n)
+        self._buf = np.empty(STATE_ARRAY_SIZE)
+        self._ones = np.ones(STATE_ARRAY_SIZE)
 
     def _finite(self, state: RobotState) -> bool:
         # One copy and one dot: a sum is non-finite iff a term is (inf - inf is nan).
@@ -158,15 +163,28 @@ class StateFinite:
             ):
                 bad.append("wrench")
             return Verdict(
-                Level.DAMP, f"non-finite state field(s) {', '.join(bad) or 'stamp'}", {"fields": ",".join(bad)}
+                Level.DAMP,
+                f"non-finite state field(s) {', '.join(bad) or 'stamp'}",
+                {"fields": ",".join(bad)},
+                kind=FaultKind.NON_FINITE,
             )
         w, x, y, z = state.imu_quat.tolist()
         norm = math.sqrt(w * w + x * x + y * y + z * z)
         if abs(norm - 1.0) > self.tol:
-            return Verdict(Level.DAMP, f"IMU quaternion norm {norm:.3f} is not 1", {"quat_norm": norm})
+            return Verdict(
+                Level.DAMP,
+                f"IMU quaternion norm {norm:.3f} is not 1",
+                {"quat_norm": norm},
+                kind=FaultKind.IMPLAUSIBLE_READING,
+            )
         soc = state.battery_soc
         if soc is not None and not 0.0 <= soc <= 1.0:
-            return Verdict(Level.DAMP, f"battery state of charge {soc} outside [0, 1]", {"battery_soc": soc})
+            return Verdict(
+                Level.DAMP,
+                f"battery state of charge {soc} outside [0, 1]",
+                {"battery_soc": soc},
+                kind=FaultKind.IMPLAUSIBLE_READING,
+            )
         return OK
 
     def reset(self) -> None:
@@ -188,11 +206,13 @@ class Motion:
     def check(self, state: RobotState, command: JointCommand | None, tick: int) -> Verdict:
         tilt = tilt_of(state.imu_quat)
         if tilt > self.max_tilt:
-            return Verdict(Level.DAMP, f"tilt {tilt:.2f} rad > {self.max_tilt}", {"tilt": tilt})
+            return Verdict(Level.DAMP, f"tilt {tilt:.2f} rad > {self.max_tilt}", {"tilt": tilt}, kind=FaultKind.TILT)
         gx, gy, gz = state.imu_gyro.tolist()
         rate = math.sqrt(gx * gx + gy * gy + gz * gz)
         if rate > self.max_gyro:
-            return Verdict(Level.DAMP, f"body rate {rate:.2f} rad/s > {self.max_gyro}", {"gyro": rate})
+            return Verdict(
+                Level.DAMP, f"body rate {rate:.2f} rad/s > {self.max_gyro}", {"gyro": rate}, kind=FaultKind.BODY_RATE
+            )
         dq = state.dq
         if float(_max(np.abs(dq, out=self._abs))) > self.max_dq:
             j = int(np.argmax(np.abs(dq)))
@@ -201,6 +221,7 @@ class Motion:
                 Level.DAMP,
                 f"{self.names[j]} speed {v:.1f} rad/s > {self.max_dq}",
                 {"joint": self.names[j], "dq": v},
+                kind=FaultKind.JOINT_VELOCITY,
             )
         return OK
 
@@ -224,7 +245,7 @@ class PelvisHeight:
         self._kin = RobotKinematics.build(desc)  # its own: pinocchio data is not thread-safe
         self._q = self._kin.pin_q(np.zeros(len(desc.joint_names)))
         self._idx = self._kin.idx_q
-        self._soles = self._kin._sole_ids
+        self._soles = self._kin.sole_frame_ids
         self.height = math.nan
         """Last estimate [m]."""
 
@@ -242,7 +263,12 @@ class PelvisHeight:
         h = -0.5 * (float(a) + float(b))
         self.height = h
         if h < self.min_height:
-            return Verdict(Level.DAMP, f"pelvis height {h:.3f} m < {self.min_height} m", {"pelvis_height": h})
+            return Verdict(
+                Level.DAMP,
+                f"pelvis height {h:.3f} m < {self.min_height} m",
+                {"pelvis_height": h},
+                kind=FaultKind.PELVIS_DROP,
+            )
         return OK
 
     def reset(self) -> None:
@@ -277,10 +303,22 @@ class JointLimits:
         j = int(np.argmin(a))
         values = {"joint": self.names[j], "q": float(state.q[j]), "margin": margin}
         if margin < -self.absurd:
-            return Verdict(Level.DAMP, f"{self.names[j]} reads {margin:+.2f} rad past its limit: implausible", values)
+            return Verdict(
+                Level.DAMP,
+                f"{self.names[j]} reads {margin:+.2f} rad past its limit: implausible",
+                values,
+                kind=FaultKind.IMPLAUSIBLE_READING,
+            )
         if margin < -self.hard:
-            return Verdict(Level.SOFT_STOP, f"{self.names[j]} is {-margin:.3f} rad beyond its limit", values)
-        return Verdict(Level.WARN, f"{self.names[j]} is {margin:.3f} rad from its limit", values)
+            return Verdict(
+                Level.SOFT_STOP,
+                f"{self.names[j]} is {-margin:.3f} rad beyond its limit",
+                values,
+                kind=FaultKind.JOINT_LIMIT,
+            )
+        return Verdict(
+            Level.WARN, f"{self.names[j]} is {margin:.3f} rad from its limit", values, kind=FaultKind.JOINT_LIMIT
+        )
 
     def reset(self) -> None:
         pass
@@ -356,7 +394,7 @@ class TorqueUtilisation:
         else:
             limits = f"warn {c.arm_warn}, derate {c.arm_derate}, stop {c.arm_stop}"
             reason = f"{worst_arm} arm rho {rho_max:.2f} ({limits})"
-        return Verdict(max(lj, la), reason, values, derate=derate)
+        return Verdict(max(lj, la), reason, values, derate=derate, kind=FaultKind.TORQUE)
 
     def reset(self) -> None:
         pass  # the window and the hysteresis measure the motors: they survive a reset
@@ -419,6 +457,7 @@ class MotorTemperature:
                 Level.DAMP,
                 f"implausible motor temperature reading ({tmin:.0f}..{max(wmax, cmax):.0f} C)",
                 {"min_c": tmin, "max_c": max(wmax, cmax)},
+                kind=FaultKind.IMPLAUSIBLE_READING,
             )
         lw = self._w.update(wmax)
         lc = self._c.update(cmax)
@@ -437,6 +476,7 @@ class MotorTemperature:
             f"{self.names[j]} {which} {value:.0f} C (warn {warn:.0f}, derate {derate:.0f}, passive {limit:.0f})",
             {"joint": self.names[j], f"{which}_c": value},
             derate=1.0 - f * (1.0 - c.min_derate),
+            kind=FaultKind.TEMPERATURE,
         )
 
     def _predict(self) -> Verdict:
@@ -461,9 +501,15 @@ class MotorTemperature:
                 f" (passive at {c.winding_passive:.0f})",
                 values,
                 derate=scale,
+                kind=FaultKind.TEMPERATURE,
             )
         if pmax > c.winding_warn:
-            return Verdict(Level.WARN, f"{self.names[j]} winding predicted {pmax:.0f} C in {c.horizon_s:.0f} s", values)
+            return Verdict(
+                Level.WARN,
+                f"{self.names[j]} winding predicted {pmax:.0f} C in {c.horizon_s:.0f} s",
+                values,
+                kind=FaultKind.TEMPERATURE,
+            )
         return OK
 
     def reset(self) -> None:
@@ -499,13 +545,20 @@ class Power:
                 b = int(bits[j])
                 values = {"joint": self.names[j], "motor_error": f"0x{b:x}"}
                 if b & c.motor_error_passive_mask:
-                    return Verdict(Level.PASSIVE, f"{self.names[j]} reports overheat error bits 0x{b:x}", values)
-                return Verdict(Level.SOFT_STOP, f"{self.names[j]} reports error bits 0x{b:x}", values)
+                    return Verdict(
+                        Level.PASSIVE,
+                        f"{self.names[j]} reports overheat error bits 0x{b:x}",
+                        values,
+                        kind=FaultKind.MOTOR_ERROR,
+                    )
+                return Verdict(
+                    Level.SOFT_STOP, f"{self.names[j]} reports error bits 0x{b:x}", values, kind=FaultKind.MOTOR_ERROR
+                )
         soc = state.battery_soc
         if soc is not None:
             level = self._battery.update(-soc)
             if level is not Level.OK:
-                return Verdict(level, f"battery at {soc * 100:.0f} %", {"battery_soc": soc})
+                return Verdict(level, f"battery at {soc * 100:.0f} %", {"battery_soc": soc}, kind=FaultKind.BATTERY)
         return OK
 
     def reset(self) -> None:
@@ -522,17 +575,18 @@ class CommandSanity:
     def __init__(self, loop: LoopStatus) -> None:
         self.loop = loop
         self._checked: JointCommand | None = None
-        self._buf = np.empty(5 * 29)
-        self._ones = np.ones(5 * 29)
+        n = len(JOINT_ARRAYS) * NUM_JOINTS
+        self._buf = np.empty(n)
+        self._ones = np.ones(n)
 
     def check(self, state: RobotState, command: JointCommand | None, tick: int) -> Verdict:
         if self.loop.targets_rejected:
-            return Verdict(Level.DAMP, "non-finite targets rejected as a whole", {})
+            return Verdict(Level.DAMP, "non-finite targets rejected as a whole", kind=FaultKind.NON_FINITE_TARGETS)
         if command is None or command is self._checked:  # commands are immutable: check once
             return OK
         np.concatenate((command.q, command.dq, command.kp, command.kd, command.tau_ff), out=self._buf)
         if not math.isfinite(float(self._buf.dot(self._ones))):
-            return Verdict(Level.DAMP, "non-finite command", {})
+            return Verdict(Level.DAMP, "non-finite command", kind=FaultKind.NON_FINITE_TARGETS)
         self._checked = command
         return OK
 
@@ -557,6 +611,7 @@ class TargetExpiry:
                 Level.DAMP,
                 f"no new targets for {loop.target_age_ticks} ticks (expire after {self.limit})",
                 {"target_age_ticks": loop.target_age_ticks},
+                kind=FaultKind.TARGETS_EXPIRED,
             )
         return OK
 
@@ -583,10 +638,17 @@ class Timing:
             return OK
         values = {"overruns_in_row": n, "last_step_ms": loop.last_step_s * 1e3, "late_ticks_in_row": m}
         if n >= self.k:
-            return Verdict(Level.SOFT_STOP, f"{n} controller overruns in a row (> {self.budget * 1e3:.0f} ms)", values)
+            return Verdict(
+                Level.SOFT_STOP,
+                f"{n} controller overruns in a row (> {self.budget * 1e3:.0f} ms)",
+                values,
+                kind=FaultKind.CONTROLLER_OVERRUN,
+            )
         if m >= self.k_loop:
-            return Verdict(Level.SOFT_STOP, f"{m} late PD ticks in a row", values)
-        return Verdict(Level.WARN, f"controller overrun ({n} in a row)" if n else f"{m} late PD ticks", values)
+            return Verdict(Level.SOFT_STOP, f"{m} late PD ticks in a row", values, kind=FaultKind.LOOP_OVERRUN)
+        if n:
+            return Verdict(Level.WARN, f"controller overrun ({n} in a row)", values, kind=FaultKind.CONTROLLER_OVERRUN)
+        return Verdict(Level.WARN, f"{m} late PD ticks", values, kind=FaultKind.LOOP_OVERRUN)
 
     def reset(self) -> None:
         pass

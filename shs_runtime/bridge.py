@@ -28,7 +28,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import IO, Literal
+from typing import IO, Annotated, Literal
 
 import numpy as np
 
@@ -50,6 +50,7 @@ from hal.g1.transport import (
     write_raw,
 )
 from hal.robot.description import NUM_JOINTS
+from hal.schema import MaxLen, Range, arg_type
 from hal.sim.backend import SimBackend, SimConfig
 from hal.types import JointCommand, RobotState
 
@@ -58,19 +59,19 @@ from hal.types import JointCommand, RobotState
 class BridgeConfig:
     """The bridge's DDS side and its sim."""
 
-    domain_id: int = 1
+    domain_id: Annotated[int, Range(0, 232)] = 1
     """DDS domain (the Unitree MuJoCo convention is 1)."""
-    network_interface: str | None = "lo"
-    mode_machine: int = 0
-    """Robot type reported in LowState (0: simulator; 5 pretends to be the 29-DoF rev 1.0)."""
-    period: float = 0.002
+    network_interface: Annotated[str, MaxLen(64)] | None = "lo"
+    mode_machine: Annotated[int, Range(0, 255)] = 0
+    """Robot type reported in LowState (a uint8; 0: simulator; 5 pretends to be the 29-DoF rev 1.0)."""
+    period: Annotated[float, Range(0.0, 0.05, lo_open=True)] = 0.002
     """Sim tick and LowState period [s] (0.002 = 500 Hz, as the robot)."""
     start: Literal["freeze", "passive"] = "freeze"
     """Before the first command: freeze the physics at the initial pose, or let it run unpowered."""
     initial_pose: Literal["stand", "arms_down"] = "arms_down"
     rogue_lowcmd_writer: bool = False
     """Also create an rt/lowcmd writer here (tests: a second commander must be refused)."""
-    duration: float | None = None
+    duration: Annotated[float, Range(0.0, 86_400.0, lo_open=True)] | None = None
     """Stop after this long [s] (None: until `quit`, EOF on stdin or a signal)."""
 
 
@@ -339,19 +340,25 @@ class BridgeProcess:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shs-sim-bridge", description=__doc__.split("\n\n")[0])
-    p.add_argument("--domain-id", type=int, default=1, help="DDS domain (default 1)")
+    p.add_argument("--domain-id", type=arg_type(BridgeConfig, "domain_id"), default=1, help="DDS domain (default 1)")
     p.add_argument("--network-interface", default="lo", help="interface (default lo)")
-    p.add_argument("--mode-machine", type=int, default=0, help="robot type reported in LowState (default 0: sim)")
+    p.add_argument("--mode-machine", type=arg_type(BridgeConfig, "mode_machine"), default=0,
+                   help="robot type reported in LowState (default 0: sim)")
     p.add_argument("--rate", type=float, default=500.0, help="LowState rate = sim tick rate [Hz] (default 500)")
     p.add_argument("--start", choices=("freeze", "passive"), default="freeze", help="before the first command")
     p.add_argument("--initial-pose", choices=("stand", "arms_down"), default="arms_down")
     p.add_argument("--rogue-lowcmd-writer", action="store_true", help="also write rt/lowcmd (tests)")
-    p.add_argument("--duration", type=float, help="stop after this long [s]")
+    p.add_argument("--duration", type=arg_type(BridgeConfig, "duration"), help="stop after this long [s]")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = build_parser().parse_args(argv)
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    period_ms = 1000.0 / a.rate if math.isfinite(a.rate) and a.rate > 0 else math.nan
+    if not (1 <= period_ms <= 50 and abs(period_ms - round(period_ms)) < 1e-9):  # the sim ticks in whole ms
+        parser.error(f"argument --rate: expected 20..1000 Hz with a whole-millisecond period (500, 250, 200...), "
+                     f"found {a.rate:g}")
     cfg = BridgeConfig(
         domain_id=a.domain_id, network_interface=a.network_interface, mode_machine=a.mode_machine,
         period=1.0 / a.rate, start=a.start, initial_pose=a.initial_pose,

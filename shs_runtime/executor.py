@@ -22,8 +22,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from hal.types import RobotState
-from policies.controller import Controller, JointTargets, TaskCommand
+from hal.types import JointTargets, RobotState
+from policies.controller import Controller, TaskCommand
 
 _clock = time.perf_counter
 """Wall clock of the step durations (a module attribute so tests can substitute a fake one)."""

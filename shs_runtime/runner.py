@@ -32,25 +32,26 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import FrameType
-from typing import Any
+from typing import Annotated, Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hal.backend import Backend, Lifecycle, LockstepBackend
 from hal.errors import ShsError
+from hal.mathutil import smoothstep
 from hal.robot.description import RobotDescription, Side, default_description, other_side
 from hal.robot.pinocchio_model import RobotKinematics
-from hal.schema import require, to_dict
+from hal.schema import Range, to_dict
 from hal.timing import TimingStats
-from hal.types import JointCommand, RobotState
-from policies.controller import Controller, ControllerContext, JointTargets, TaskCommand
+from hal.types import JointCommand, JointTargets, RobotState
+from policies.controller import Controller, ControllerContext, TaskCommand
 from policies.hold import HoldController
 from safety.command import CommandSanitiser
 from safety.config import SafetyConfig
 from safety.frames import FrameGate
-from safety.reactions import DerateFilter, Gains, SoftStop, smoothstep
-from safety.supervisor import Level, Supervisor
+from safety.reactions import DerateFilter, SoftStop
+from safety.supervisor import FaultKind, Level, Supervisor
 from safety.watchdogs import build_supervisor, tilt_of
 from shs_runtime.clock import Clock, SimClock, WallClock
 from shs_runtime.executor import ControllerExecutor
@@ -59,7 +60,7 @@ from shs_runtime.sinks import AsyncSink, Sink, TickRecord
 FloatArray = NDArray[np.float64]
 TaskFn = Callable[[float], TaskCommand | None]
 
-__all__ = ["EngageRefused", "Mode", "PdLayer", "RunSummary", "Runner", "RunnerConfig", "TaskFn", "smoothstep"]
+__all__ = ["EngageRefused", "Evaluator", "Mode", "PdLayer", "RunSummary", "Runner", "RunnerConfig", "TaskFn"]
 
 
 class Mode(enum.Enum):
@@ -81,36 +82,36 @@ class EngageRefused(ShsError):  # noqa: N818 - public name, reads as the event
 class RunnerConfig:
     """Loop rates, ramp and engage limits, the PD layer's command limits, safety thresholds."""
 
-    pd_rate_hz: float = 200.0
+    pd_rate_hz: Annotated[float, Range(0.0, 10_000.0, lo_open=True)] = 200.0
     """PD layer rate [Hz]."""
-    control_decimation: int = 4
+    control_decimation: Annotated[int, Range(1, 1000)] = 4
     """Controller runs every this many PD ticks (200 / 4 = 50 Hz)."""
-    ramp_duration: float = 2.0
+    ramp_duration: Annotated[float, Range(0.0, 60.0, lo_open=True)] = 2.0
     """RAMP: interpolate from the measured pose to the default pose over this time [s]."""
-    hold_duration: float = 1.0
+    hold_duration: Annotated[float, Range(0.0, 3600.0)] = 1.0
     """HOLD before ACTIVE when `auto_activate` [s]."""
     auto_activate: bool = True
     """Enter ACTIVE after the hold; otherwise stay in HOLD until `request_activate()`."""
-    engage_max_joint_error: float = 1.6
+    engage_max_joint_error: Annotated[float, Range(0.0, 2 * math.pi, lo_open=True)] = 1.6
     """Refuse to engage if any joint is farther than this from the default pose [rad]."""
-    engage_max_tilt: float = 0.3
+    engage_max_tilt: Annotated[float, Range(0.0, math.pi / 2, lo_open=True)] = 0.3
     """Refuse to engage if the pelvis is tilted more than this [rad]."""
-    damping_kd: float = 5.0
+    damping_kd: Annotated[float, Range(0.0, 20.0, lo_open=True)] = 5.0
     """kd of the damping reaction [Nm s/rad] (common G1 practice: 3..8)."""
-    finally_damping_s: float = 0.5
+    finally_damping_s: Annotated[float, Range(0.0, 60.0)] = 0.5
     """Damping sent repeatedly when the loop ends [s]."""
-    max_target_step: float = 0.05
+    max_target_step: Annotated[float, Range(0.0, 0.5, lo_open=True)] = 0.05
     """Cap on the change of a position target per PD tick [rad] (0.05 = 10 rad/s)."""
-    limit_margin: float = 0.02
+    limit_margin: Annotated[float, Range(0.0, 0.2, hi_open=True)] = 0.02
     """Targets are clamped to the joint limits minus this margin [rad]."""
-    max_gain_scale: float = 25.0
+    max_gain_scale: Annotated[float, Range(0.0, 100.0, lo_open=True)] = 25.0
     """kp and kd are capped at this multiple of the reference gains."""
     controller_thread: bool = True
     """Run the ACTIVE controller on a worker thread (a stalled controller can not stall the PD
     layer); False calls it inline (no overrun or stall protection)."""
-    controller_wait_s: float = 0.003
+    controller_wait_s: Annotated[float, Range(0.0, 1.0)] = 0.003
     """Wall clock: the longest the submitting tick waits for the controller [s]."""
-    lockstep_stall_s: float = 1.0
+    lockstep_stall_s: Annotated[float, Range(0.0, 3600.0, lo_open=True)] = 1.0
     """Lockstep: wall time after which a controller step counts as stalled [s]."""
     lockstep_overruns: bool = False
     """Lockstep: charge a controller step slower than the budget in simulated time (late by its
@@ -118,47 +119,6 @@ class RunnerConfig:
     lockstep runs stay bit-for-bit reproducible on a loaded machine; stalls are always detected,
     and with a wall clock (robot, real-time sim) overruns always count."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-
-    def validate(self, source: str) -> None:
-        require(self.pd_rate_hz > 0, "must be > 0", source=source, key="pd_rate_hz", found=self.pd_rate_hz)
-        require(
-            self.control_decimation >= 1,
-            "must be >= 1",
-            source=source,
-            key="control_decimation",
-            found=self.control_decimation,
-        )
-        require(self.ramp_duration > 0, "must be > 0", source=source, key="ramp_duration", found=self.ramp_duration)
-        require(self.hold_duration >= 0, "must be >= 0", source=source, key="hold_duration", found=self.hold_duration)
-        require(0 < self.damping_kd <= 20, "must be in (0, 20]", source=source, key="damping_kd", found=self.damping_kd)
-        require(
-            self.finally_damping_s >= 0,
-            "must be >= 0",
-            source=source,
-            key="finally_damping_s",
-            found=self.finally_damping_s,
-        )
-        require(
-            self.max_target_step > 0, "must be > 0", source=source, key="max_target_step", found=self.max_target_step
-        )
-        require(
-            0 <= self.limit_margin < 0.2,
-            "must be in [0, 0.2)",
-            source=source,
-            key="limit_margin",
-            found=self.limit_margin,
-        )
-        require(self.max_gain_scale > 0, "must be > 0", source=source, key="max_gain_scale", found=self.max_gain_scale)
-        require(
-            self.controller_wait_s >= 0,
-            "must be >= 0",
-            source=source,
-            key="controller_wait_s",
-            found=self.controller_wait_s,
-        )
-        require(
-            self.lockstep_stall_s > 0, "must be > 0", source=source, key="lockstep_stall_s", found=self.lockstep_stall_s
-        )
 
     @property
     def pd_period(self) -> float:
@@ -199,22 +159,54 @@ class RunSummary:
     pelvis_height_est: dict[str, float]
     """Pelvis height above the feet from joint encoders + IMU (both backends) [m]."""
     fell: bool
+    """The robot fell: a fall-type fault (`safety.supervisor.FALL_KINDS`: tilt, pelvis drop) in
+    this run; an `Evaluator` may add its own evidence (the sim truth's pelvis height)."""
     faults: list[dict[str, Any]]
-    """Events at SOFT_STOP or worse."""
+    """Events at SOFT_STOP or worse (each with its `kind`)."""
     safety: dict[str, Any]
-    """Supervisor state: latched level and reason, every event, frame counts, its own cost."""
+    """Supervisor state: latched level, kind and reason, every event, frame counts, its own cost."""
     sinks: dict[str, Any]
     truth: dict[str, Any] = field(default_factory=dict)
-    """Sim ground truth (sim backend only), for evaluation."""
+    """Sim ground-truth statistics, from the evaluation sink `shs_runtime.eval.truth.TruthSink`
+    (sim only; empty without it)."""
+    task: dict[str, Any] = field(default_factory=dict)
+    """Task results of an evaluated job (the main job's e_f, e_tan...), from its evaluation sink;
+    empty otherwise."""
     error: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
 
 
+@runtime_checkable
+class Evaluator(Protocol):
+    """An inline sink that evaluates the run and adds its results to the `RunSummary`.
+
+    Given to the runner in `inline_sinks` (it sees every `TickRecord`, in the loop). When the
+    run ends the runner calls `contribute` on each, in order, so a later evaluator sees what an
+    earlier one added (e.g. a task evaluation sees the truth-based `fell`).
+    """
+
+    def publish(self, record: TickRecord) -> None: ...
+
+    def close(self) -> None: ...
+
+    def contribute(self, summary: RunSummary) -> None:
+        """Add this evaluation's results to `summary` (its own field, e.g. `truth` or `task`)."""
+        ...
+
+
 _PASSIVE = JointCommand.passive()
-_CONTROLLER_FAULTS = frozenset({"timing", "targets", "command", "controller"})
-"""Fault sources that mean the controller itself can not be trusted to release the push."""
+_CONTROLLER_FAULTS = frozenset(
+    {
+        FaultKind.CONTROLLER_OVERRUN,
+        FaultKind.LOOP_OVERRUN,
+        FaultKind.TARGETS_EXPIRED,
+        FaultKind.NON_FINITE_TARGETS,
+        FaultKind.CONTROLLER_ERROR,
+    }
+)
+"""Fault kinds that mean the controller itself can not be trusted to release the push."""
 
 
 class Runner:
@@ -294,9 +286,6 @@ class Runner:
         """Supervisor time per tick (both phases, frame gate included) [s]."""
         self._mode_ticks = {m.value: 0 for m in Mode}
         self._pelvis_h: list[float] = []
-        self._truth_h: list[float] = []
-        self._truth_slip = 0.0
-        self._foot0: FloatArray | None = None
 
     # -- operator requests (thread-safe flags read by the loop) ----------------------------
     def request_stop(self) -> None:
@@ -379,16 +368,16 @@ class Runner:
                 self._clock_overruns = overruns
             if self._signal is not None:
                 name = signal.Signals(self._signal).name
-                self.supervisor.trip(self.tick, "signal", Level.DAMP, f"signal {name}")
+                self.supervisor.trip(self.tick, "signal", Level.DAMP, f"signal {name}", kind=FaultKind.SIGNAL)
                 error = f"interrupted by {name}"
         except EngageRefused as exc:
             error = f"engage refused: {exc}"
         except KeyboardInterrupt:
             error = "interrupted"
-            self.supervisor.trip(self.tick, "signal", Level.DAMP, "KeyboardInterrupt")
+            self.supervisor.trip(self.tick, "signal", Level.DAMP, "KeyboardInterrupt", kind=FaultKind.SIGNAL)
         except Exception as exc:  # any exception cancels motion; reported, then re-raised below
             error = f"{type(exc).__name__}: {exc}"
-            self.supervisor.trip(self.tick, "runner", Level.DAMP, f"exception: {error}")
+            self.supervisor.trip(self.tick, "runner", Level.DAMP, f"exception: {error}", kind=FaultKind.EXCEPTION)
             self._finish()
             raise
         finally:
@@ -422,13 +411,21 @@ class Runner:
                             state = self.backend.read()
                             q_last = state.q
                         except Exception as exc:  # still damp: kp = 0 makes q irrelevant
-                            self.supervisor.trip(self.tick, "runner", Level.DAMP, f"read while damping at exit: {exc}")
+                            self.supervisor.trip(
+                                self.tick,
+                                "runner",
+                                Level.DAMP,
+                                f"read while damping at exit: {exc}",
+                                kind=FaultKind.EXCEPTION,
+                            )
                         cmd = JointCommand.damping(q_last, self.config.damping_kd)
                     self.backend.write(cmd)
                     self.clock.wait_next()
                 self.backend.deactivate()
         except Exception as exc:
-            self.supervisor.trip(self.tick, "runner", Level.DAMP, f"while damping at exit: {exc}")
+            self.supervisor.trip(
+                self.tick, "runner", Level.DAMP, f"while damping at exit: {exc}", kind=FaultKind.EXCEPTION
+            )
         finally:
             if self._executor is not None:
                 self._executor.close()
@@ -475,7 +472,7 @@ class Runner:
         elif mode is Mode.SOFT_STOP:
             # Let a healthy controller release the push first (force command -> 0), then blend.
             rc = self.config.safety.reactions
-            healthy = self.supervisor.latched_source not in _CONTROLLER_FAULTS
+            healthy = self.supervisor.latched_kind not in _CONTROLLER_FAULTS
             self._release_ticks = round(rc.release_duration_s / self.config.pd_period) if healthy else 0
             from_active = self._active_since_soft_stop
             if from_active and self._release_ticks > 0:
@@ -497,7 +494,7 @@ class Runner:
         braced = bool(np.abs(start.q[self._supporting] - self.hold.pose[self._supporting]).max() > rc.braced_tolerance)
         return SoftStop(
             start,
-            Gains(q=hold.q, kp=hold.kp, kd=hold.kd, tau_ff=hold.tau_ff),
+            hold,
             self._working,
             self._supporting,
             braced=braced,
@@ -525,7 +522,7 @@ class Runner:
         if (level2 > level or cmd is None) and self._react(level2, state):
             cmd, _ = self._command(state)  # the reaction takes effect in this same tick
         if cmd is None:  # never write nothing silently
-            sup.trip(self.tick, "command", Level.DAMP, "no valid command")
+            sup.trip(self.tick, "command", Level.DAMP, "no valid command", kind=FaultKind.NON_FINITE_TARGETS)
             self._enter(Mode.DAMPING, state)
             cmd = self.pd.damping(state)
         self.safety_stats.add(t_sup * 1e-9)
@@ -603,8 +600,7 @@ class Runner:
             targets = active
         elif self.mode is Mode.SOFT_STOP:
             assert self._soft_stop is not None
-            g = self._soft_stop.at(self.tick - self._soft_since)
-            targets = JointTargets(q=g.q, kp=g.kp, kd=g.kd, tau_ff=g.tau_ff)
+            targets = self._soft_stop.at(self.tick - self._soft_since)
             self._targets = targets
         elif self.mode is Mode.ACTIVE:
             active = self._active_targets(state, control_tick, scale)
@@ -652,7 +648,13 @@ class Runner:
                 try:
                     new = self.controller.step(state, self._task_command(scale, task))
                 except Exception as exc:  # a failing controller is a fault, not a crash
-                    self.supervisor.trip(self.tick, "controller", Level.DAMP, f"{type(exc).__name__}: {exc}")
+                    self.supervisor.trip(
+                        self.tick,
+                        "controller",
+                        Level.DAMP,
+                        f"{type(exc).__name__}: {exc}",
+                        kind=FaultKind.CONTROLLER_ERROR,
+                    )
                     return None
                 d = time.perf_counter() - t0
                 self.control_stats.add(d)
@@ -671,7 +673,9 @@ class Runner:
                 loop.last_step_s = res.duration_s
                 if res.error is not None:
                     e = res.error
-                    self.supervisor.trip(self.tick, "controller", Level.DAMP, f"{type(e).__name__}: {e}")
+                    self.supervisor.trip(
+                        self.tick, "controller", Level.DAMP, f"{type(e).__name__}: {e}", kind=FaultKind.CONTROLLER_ERROR
+                    )
                     return None
                 if res.duration_s <= budget:
                     loop.overruns_in_row = 0
@@ -700,7 +704,13 @@ class Runner:
     def _operator_reset(self, state: RobotState) -> Level:
         sup = self.supervisor
         if not state.is_finite():
-            sup.trip(self.tick, "operator", max(sup.latched, Level.DAMP), "reset refused: state is not finite")
+            sup.trip(
+                self.tick,
+                "operator",
+                max(sup.latched, Level.DAMP),
+                "reset refused: state is not finite",
+                kind=FaultKind.RESET_REFUSED,
+            )
             return sup.latched
         faulted = self.mode in (Mode.DAMPING, Mode.PASSIVE)
         sup.reset(self.tick)
@@ -708,13 +718,19 @@ class Runner:
         if faulted and level >= Level.SOFT_STOP:
             # Something has not recovered: the robot stays where it is, and the log says why.
             if level < Level.DAMP:
-                sup.trip(self.tick, "operator", Level.DAMP, f"reset refused: {sup.latched_reason}")
+                sup.trip(
+                    self.tick,
+                    "operator",
+                    Level.DAMP,
+                    f"reset refused: {sup.latched_reason}",
+                    kind=FaultKind.RESET_REFUSED,
+                )
             return sup.latched
         if faulted:
             try:
                 self._check_engage(state)
             except EngageRefused as exc:
-                sup.trip(self.tick, "operator", Level.DAMP, f"reset refused: {exc}")
+                sup.trip(self.tick, "operator", Level.DAMP, f"reset refused: {exc}", kind=FaultKind.RESET_REFUSED)
                 return sup.latched
             self._enter(Mode.RAMP, state)
         elif self.mode is Mode.HOLD:
@@ -722,38 +738,22 @@ class Runner:
         return level
 
     def _monitor(self, state: RobotState) -> None:
-        """Cheap run statistics: pelvis height from kinematics at 10 Hz, sim truth if any."""
+        """Cheap loop statistics (both backends): pelvis height from encoders + IMU at 10 Hz."""
         if self.tick % 20:
             return
         if state.is_finite():
             self._pelvis_h.append(self.kin.pelvis_height_from_feet(state.q, state.imu_quat))
-        truth = getattr(self.backend, "truth", None)
-        if truth is not None and self.backend.lifecycle is not Lifecycle.CLOSED:
-            self._truth_h.append(float(truth.base_pos[2]))
-            feet = np.concatenate([truth.foot_pos["left"][:2], truth.foot_pos["right"][:2]])
-            if self._foot0 is None:
-                self._foot0 = feet
-            self._truth_slip = max(self._truth_slip, float(np.abs(feet - self._foot0).max()))
 
     def _summary(self, wall: float, error: str | None) -> RunSummary:
+        """The loop's summary, then each inline `Evaluator`'s contribution (in order)."""
         h = np.array(self._pelvis_h) if self._pelvis_h else np.zeros(1)
-        truth: dict[str, Any] = {}
-        fell = False
-        if self._truth_h:
-            th = np.array(self._truth_h)
-            truth = {
-                "pelvis_height_min_m": float(th.min()),
-                "pelvis_height_max_m": float(th.max()),
-                "max_foot_slip_m": self._truth_slip,
-            }
-            fell = bool(th.min() < 0.5)
         faults = [e.as_dict() for e in self.supervisor.events if e.level >= Level.SOFT_STOP]
         safety = self.supervisor.summary()
         safety["frames"] = self.frames.stats.as_dict()
         safety["compute"] = self.safety_stats.summary_us()
         safety["derate_applied_min"] = self._derate_min
         safety["config"] = to_dict(self.config.safety)
-        return RunSummary(
+        summary = RunSummary(
             backend=self.backend.capabilities.name,
             controller=self.controller.name,
             duration_s=self.tick * self.config.pd_period,
@@ -766,10 +766,13 @@ class Runner:
             overruns=self.clock.overruns,
             wall_time_s=wall,
             pelvis_height_est={"min_m": float(h.min()), "max_m": float(h.max())},
-            fell=fell or (self.mode is Mode.DAMPING and any("tilt" in f["reason"] for f in faults)),
+            fell=self.supervisor.fell,
             faults=faults,
             safety=safety,
             sinks={s.name: s.stats() for s in self._sinks},
-            truth=truth,
             error=error,
         )
+        for inline in self._inline:
+            if isinstance(inline, Evaluator):
+                inline.contribute(summary)
+        return summary

@@ -18,14 +18,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.schema import require
+from hal.schema import MaxLen, Range, require
 from policies.controller import TaskCommand
 
 FloatArray = NDArray[np.float64]
+
+Force = Annotated[float, Range(0.0, 1000.0)]
+"""A target normal force [N]."""
+Duration = Annotated[float, Range(0.0, 600.0)]
+"""A phase of a trajectory [s]."""
+RunTime = Annotated[float, Range(0.0, 1.0e5)]
+"""Runner time [s]."""
+Cycles = Annotated[int, Range(0, 1000)]
+"""A number of figure-eight cycles."""
 
 #: Experiment 1 positions, named from the robot's point of view.
 POSITIONS: tuple[str, ...] = ("C", "UL", "UR", "LL", "LR")
@@ -78,13 +88,13 @@ class RegionGeometry:
 class Window:
     """A steady-state window of a trajectory."""
 
-    t0: float
+    t0: RunTime
     """Start, runner time [s]."""
-    t1: float
+    t1: RunTime
     """End, runner time [s]."""
-    force: float
+    force: Force
     """Target force in the window [N]."""
-    label: str = ""
+    label: Annotated[str, MaxLen(64)] = ""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,15 +103,15 @@ class StaticForceSteps:
 
     position_H: FloatArray
     normal_H: FloatArray
-    levels: tuple[float, ...] = tuple(float(f) for f in range(0, 81, 10))
+    levels: Annotated[tuple[Force, ...], MaxLen(100)] = tuple(float(f) for f in range(0, 81, 10))
     """Target forces [N], in order."""
-    hold: float = 2.5
+    hold: Annotated[float, Range(0.0, 600.0, lo_open=True)] = 2.5
     """Time at each level [s]."""
-    settle: float = 1.0
+    settle: Duration = 1.0
     """Start of each level's steady window after its step [s]."""
-    lead_in: float = 2.5
+    lead_in: Duration = 2.5
     """Time at the first level before the first level's own hold starts (reach, press) [s]."""
-    t_start: float = 0.0
+    t_start: RunTime = 0.0
     """Runner time of the first command [s]."""
 
     def validate(self, source: str) -> None:
@@ -139,19 +149,19 @@ class FigureEight:
     """Experiments 2/3: a figure-eight ``u = a_u sin(w t), v = a_v sin(2 w t)`` on the region."""
 
     region: RegionGeometry
-    force: float
+    force: Force
     """Target normal force [N]."""
-    period: float = 8.0
+    period: Annotated[float, Range(0.1, 600.0)] = 8.0
     """One cycle [s] (the paper's eight-second figure-eight)."""
-    cycles: int = 4
+    cycles: Cycles = 4
     """Complete cycles commanded; the first is a transient, the rest are evaluated."""
-    coverage: float = 0.9
+    coverage: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.9
     """Amplitude as a fraction of the region's half sizes."""
-    lead_in: float = 3.0
+    lead_in: Duration = 3.0
     """Hold at the start point (the region centre) before moving: reach, press, force ramp [s]."""
-    t_start: float = 0.0
+    t_start: RunTime = 0.0
     """Runner time of the first command [s]."""
-    skip_cycles: int = 1
+    skip_cycles: Cycles = 1
     """Cycles excluded from the steady-state window."""
 
     def validate(self, source: str) -> None:
@@ -206,11 +216,13 @@ class FigureEight:
 class ExperimentTiming:
     """Shared timing of the experiments (the defaults keep Exp. 1 + 2 under 10 min wall)."""
 
-    exp1_levels: tuple[float, ...] = tuple(float(f) for f in range(0, 81, 10))
-    exp1_hold: float = 2.5
-    exp1_settle: float = 1.0
-    exp2_forces: tuple[float, ...] = (10.0, 25.0, 40.0, 55.0, 70.0)
-    transfer_forces: tuple[float, ...] = (10.0, 25.0, 40.0, 55.0)
-    cycles: int = 4
-    trials: int = 3
-    extra: dict[str, float] = field(default_factory=dict)
+    exp1_levels: Annotated[tuple[Force, ...], MaxLen(100)] = tuple(float(f) for f in range(0, 81, 10))
+    exp1_hold: Annotated[float, Range(0.0, 600.0, lo_open=True)] = 2.5
+    exp1_settle: Duration = 1.0
+    exp2_forces: Annotated[tuple[Force, ...], MaxLen(100)] = (10.0, 25.0, 40.0, 55.0, 70.0)
+    transfer_forces: Annotated[tuple[Force, ...], MaxLen(100)] = (10.0, 25.0, 40.0, 55.0)
+    cycles: Cycles = 4
+    trials: Annotated[int, Range(1, 100)] = 3
+    extra: Annotated[dict[Annotated[str, MaxLen(64)], Annotated[float, Range(-1.0e6, 1.0e6)]], MaxLen(64)] = field(
+        default_factory=dict
+    )

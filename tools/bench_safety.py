@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from hal.sim.backend import SimBackend, SimConfig
-from hal.types import JointCommand, RobotState
-from policies.controller import ControllerContext, JointTargets, TaskCommand
+from hal.types import JointCommand, JointTargets, RobotState
+from policies.controller import ControllerContext, TaskCommand
 from policies.hold import HoldController
 from safety.frames import FrameGate
 from safety.watchdogs import build_supervisor

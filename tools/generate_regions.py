@@ -13,6 +13,9 @@ region has 30 task samples (2 x 2 corners + centre, 6 force levels). Writes
 
 Solves run in separate processes (one Pinocchio model each, single-threaded BLAS) with a
 progress bar. Failed solves are kept (status failed) and excluded from the Generic reference.
+
+Exit codes: 0 at least one region solved; 1 every solve failed; 2 a bad argument (argparse:
+`--count` in 1..MAX_COUNT, `--jobs` in 1..64).
 """
 
 from __future__ import annotations
@@ -46,6 +49,24 @@ from shs_runtime.trso.regions import (  # noqa: E402
 
 #: Largest foot-midpoint distance behind the support surface [m] (T1: 0.50 - (-0.15)).
 MAX_SUPPORT_REACH = 0.65
+#: Most regions one run generates and solves (each solve takes ~1 s of one core), and the most
+#: configurations `load_configurations` reads for the Generic reference.
+MAX_COUNT = 1000
+
+
+def _bounded_int(lo: int, hi: int) -> Any:
+    """An argparse type: an integer in [lo, hi] (anything else is an argparse error, exit 2)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, found {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"out of range (expected {lo}..{hi}, found {v})")
+        return v
+
+    return parse
 
 
 def random_region(rng: np.random.Generator, name: str) -> RegionFile:
@@ -103,9 +124,11 @@ def _solve(region_path: str, out_path: str) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--count", type=int, default=40, help="number of regions")
+    ap.add_argument("--count", type=_bounded_int(1, MAX_COUNT), default=40, help=f"number of regions (1..{MAX_COUNT})")
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2)), help="worker processes")
+    ap.add_argument(
+        "--jobs", type=_bounded_int(1, 64), default=max(1, min(64, os.cpu_count() or 2)), help="worker processes"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--generic", action="store_true", help="write OUT/generic.yaml from the successful solves")
     a = ap.parse_args(argv)

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 from hal.g1.remote import BUTTONS
-from hal.schema import require
+from hal.schema import MaxLen, Range, check_declared, require
 
 MODE_MACHINES = {5: "29-DoF rev 1.0", 6: "29-DoF waist-locked", 4: "23-DoF", 0: "simulator"}
 """`LowState.mode_machine` values and what they mean."""
@@ -21,29 +22,30 @@ def mode_machine_name(value: int) -> str:
 class G1Config:
     """How to reach the robot, what robot to expect, and how long to wait."""
 
-    domain_id: int = 0
-    """DDS domain: 0 on the robot; the Unitree MuJoCo convention is 1; tests pick their own."""
-    network_interface: str | None = None
+    domain_id: Annotated[int, Range(0, 232)] = 0
+    """DDS domain: 0 on the robot; the Unitree MuJoCo convention is 1; tests pick their own
+    (232 is the largest domain whose ports fit the DDS port mapping)."""
+    network_interface: Annotated[str, MaxLen(64)] | None = None
     """Interface facing the robot (e.g. eth0, robot at 192.168.123.x); `lo` for a local bridge;
     None lets Cyclone DDS choose (or use CYCLONEDDS_URI)."""
-    peers: tuple[str, ...] = ()
+    peers: Annotated[tuple[Annotated[str, MaxLen(256)], ...], MaxLen(32)] = ()
     """Unicast discovery peers (IP addresses). Empty: multicast discovery, except on `lo`, where
     multicast is off and the peer is 127.0.0.1."""
-    expected_mode_machine: int = 5
-    """The robot type LowState must report: 5 = 29-DoF rev 1.0; 0 = a simulator (the bridge)."""
-    connect_timeout_s: float = 3.0
+    expected_mode_machine: Annotated[int, Range(0, 255)] = 5
+    """The robot type LowState must report (a uint8): 5 = 29-DoF rev 1.0; 0 = a simulator (the bridge)."""
+    connect_timeout_s: Annotated[float, Range(0.0, 600.0, lo_open=True)] = 3.0
     """`open` waits this long for the first valid rt/lowstate [s]."""
-    discovery_wait_s: float = 0.5
+    discovery_wait_s: Annotated[float, Range(0.0, 60.0)] = 0.5
     """After the first state, wait this long for other rt/lowcmd writers to be discovered [s]."""
-    writer_check_period_s: float = 0.2
+    writer_check_period_s: Annotated[float, Range(0.0, 60.0, lo_open=True)] = 0.2
     """While open, look for other rt/lowcmd writers this often [s]."""
-    remote_estop_buttons: tuple[str, ...] = ("select",)
+    remote_estop_buttons: Annotated[tuple[Annotated[str, MaxLen(16)], ...], MaxLen(len(BUTTONS))] = ("select",)
     """Remote buttons that engage the e-stop (any one; empty: none). Verify on the robot."""
     has_wrench: bool = False
     """A wrist F/T sensor source is attached (none is implemented yet: keep False)."""
 
     def validate(self, source: str) -> None:
-        require(0 <= self.domain_id <= 232, "must be in [0, 232]", source=source, key="domain_id", found=self.domain_id)
+        check_declared(self, source)  # also built in code and from flags (`shs-run --domain-id`)
         require(
             self.expected_mode_machine in SUPPORTED_MODE_MACHINES,
             "unsupported robot type",
@@ -59,9 +61,6 @@ class G1Config:
             key="network_interface",
             found=self.network_interface,
         )
-        for key in ("connect_timeout_s", "discovery_wait_s", "writer_check_period_s"):
-            v = getattr(self, key)
-            require(v > 0 if key != "discovery_wait_s" else v >= 0, "must be > 0", source=source, key=key, found=v)
         for b in self.remote_estop_buttons:
             require(
                 b in BUTTONS,

@@ -14,7 +14,6 @@ full inertial, so masses, CoM and every original body pose are unchanged.
 from __future__ import annotations
 
 import functools
-import json
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
@@ -25,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.errors import ConfigError, UnknownNameError
+from hal.schema import parse_json, read_text
 
 Side = Literal["left", "right"]
 SIDES: tuple[Side, Side] = ("left", "right")
@@ -364,22 +364,33 @@ def _split_hands(bodies: list[Body]) -> list[Body]:
 def load_description(path: str | Path | None = None) -> RobotDescription:
     """Load the robot description (default: the bundled G1 29-DoF data file).
 
+    The file is read by `hal.schema` (a regular UTF-8 file of bounded size, strict JSON: NaN,
+    Infinity, duplicate keys and deep nesting refused).
+
     Raises:
-        ConfigError: the file is missing a key or holds a malformed value (named).
+        ConfigError: the file is unreadable or not strict JSON, is missing a key or holds a
+            malformed value (named).
     """
     if path is None:
-        text = resources.files("hal.robot").joinpath("data/g1_29dof.json").read_text()
+        file: str | Path = Path(str(resources.files("hal.robot").joinpath("data/g1_29dof.json")))
         src = "hal/robot/data/g1_29dof.json"
     else:
-        src = str(path)
-        try:
-            text = Path(path).read_text()
-        except OSError as exc:
-            raise ConfigError(f"cannot read robot description: {exc}", source=src) from exc
-    raw = json.loads(text)
+        file, src = path, str(path)
+    raw = parse_json(read_text(file, what="robot description"), src)
+    if not isinstance(raw, dict):
+        raise ConfigError("expected a JSON object", source=src, found=type(raw).__name__)
     for key in ("robot", "bodies", "actuators"):
         if key not in raw:
             raise ConfigError("missing key", source=src, key=key)
+    try:
+        return _parse_description(raw, src)
+    except KeyError as exc:
+        raise ConfigError("missing key", source=src, key=str(exc.args[0])) from exc
+    except (TypeError, ValueError, AttributeError, IndexError) as exc:
+        raise ConfigError(f"malformed robot description: {' '.join(str(exc).split())[:200]}", source=src) from exc
+
+
+def _parse_description(raw: dict[str, Any], src: str) -> RobotDescription:
     bodies = _split_hands([_parse_body(b, src) for b in raw["bodies"]])
     classes = {
         name: MotorClass(

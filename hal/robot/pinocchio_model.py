@@ -146,7 +146,8 @@ class RobotKinematics:
         """
         q = self.pin_q(joint_q, np.zeros(3), base_quat_wxyz)
         self.forward(q)
-        mid = 0.5 * (self.data.oMf[self._sole_ids[0]].translation + self.data.oMf[self._sole_ids[1]].translation)
+        left, right = self.sole_frame_ids
+        mid = 0.5 * (self.data.oMf[left].translation + self.data.oMf[right].translation)
         q[0:3] = -mid
         return q
 
@@ -155,7 +156,8 @@ class RobotKinematics:
         return float(self.base_from_feet(joint_q, base_quat_wxyz)[2])
 
     @cached_property
-    def _sole_ids(self) -> tuple[int, int]:
+    def sole_frame_ids(self) -> tuple[int, int]:
+        """Pinocchio frame ids of the (left, right) sole sites: the feet's ground contact frames."""
         return self.frame_id("left_foot"), self.frame_id("right_foot")
 
     def com(self, q_pin: NDArray[np.float64]) -> NDArray[np.float64]:

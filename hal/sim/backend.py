@@ -12,10 +12,11 @@ The PD law runs inside MuJoCo (see `hal.robot.mujoco_model`) at every physics st
 from __future__ import annotations
 
 import collections
+import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import mujoco
 import numpy as np
@@ -25,7 +26,7 @@ from hal.backend import Capabilities, Lifecycle
 from hal.errors import BackendError
 from hal.robot.description import NUM_JOINTS, RobotDescription, default_description
 from hal.robot.mujoco_model import set_pd_gains
-from hal.schema import require
+from hal.schema import MaxLen, Range, require
 from hal.sim.faults import FaultInjector
 from hal.sim.scene import SUPPORT_SURFACE, TASK_SURFACE, SceneConfig, build_scene
 from hal.sim.thermal import MotorThermalModel, ThermalConfig
@@ -33,26 +34,26 @@ from hal.sim.truth import SimTruth, TruthProbe
 from hal.types import JointCommand, RobotState, Wrench
 
 FloatArray = NDArray[np.float64]
+WorldXY = Annotated[float, Range(-100.0, 100.0)]
+"""A horizontal world coordinate [m]."""
+JointOffset = Annotated[float, Range(-math.pi, math.pi)]
+"""A joint angle offset [rad]."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class NoiseConfig:
     """Gaussian sensor noise (standard deviations); zero by default."""
 
-    q: float = 0.0
+    q: Annotated[float, Range(0.0, 0.1)] = 0.0
     """Joint position noise [rad]."""
-    dq: float = 0.0
+    dq: Annotated[float, Range(0.0, 10.0)] = 0.0
     """Joint velocity noise [rad/s]."""
-    gyro: float = 0.0
+    gyro: Annotated[float, Range(0.0, 5.0)] = 0.0
     """IMU rate noise [rad/s]."""
-    acc: float = 0.0
+    acc: Annotated[float, Range(0.0, 50.0)] = 0.0
     """IMU accelerometer noise [m/s^2]."""
-    wrench_force: float = 0.0
+    wrench_force: Annotated[float, Range(0.0, 100.0)] = 0.0
     """F/T force noise [N]."""
-
-    def validate(self, source: str) -> None:
-        for k in ("q", "dq", "gyro", "acc", "wrench_force"):
-            require(getattr(self, k) >= 0, "noise must be >= 0", source=source, key=k, found=getattr(self, k))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -61,32 +62,31 @@ class SimConfig:
 
     scene: SceneConfig = field(default_factory=SceneConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
-    latency_ticks: int = 0
-    """State latency in PD ticks (a read returns the state this many ticks old)."""
+    latency_ticks: Annotated[int, Range(0, 200)] = 0
+    """State latency in PD ticks (a read returns the state this many ticks old; at most 1 s at 200 Hz)."""
     realtime: bool = False
     """Advance physics in wall-clock time in a thread instead of lockstep."""
-    pd_period: float = 0.005
+    pd_period: Annotated[float, Range(0.0, 0.05, lo_open=True)] = 0.005
     """PD tick [s]; in real-time mode, the state publication period."""
     initial_pose: Literal["stand", "arms_down"] = "arms_down"
     """Initial joints: the default stand, or legs bent with arms hanging (the runner ramps)."""
-    initial_base_xy: tuple[float, float] = (0.0, 0.0)
+    initial_base_xy: tuple[WorldXY, WorldXY] = (0.0, 0.0)
     """Foot midpoint at start, world frame [m]."""
-    initial_yaw: float = 0.0
+    initial_yaw: Annotated[float, Range(-math.pi, math.pi)] = 0.0
     """Heading at start [rad]."""
-    initial_pitch: float = 0.0
+    initial_pitch: Annotated[float, Range(-math.pi / 2, math.pi / 2)] = 0.0
     """Pelvis pitch at start [rad] (tests: a tilted start must be refused)."""
-    initial_joint_offset: tuple[float, ...] = ()
+    initial_joint_offset: Annotated[tuple[JointOffset, ...], MaxLen(NUM_JOINTS)] = ()
     """Optional per-joint offsets added to the initial pose [rad] (29 values, motor order)."""
-    ambient_temperature: float = 30.0
-    """Ambient temperature [deg C]: motors start here and the thermal model cools towards it."""
+    ambient_temperature: Annotated[float, Range(-40.0, 80.0)] = 30.0
+    """Ambient temperature [deg C]: motors start here and the thermal model cools towards it
+    (up to 80: hot-ambient drills make every casing warn)."""
     thermal: ThermalConfig = field(default_factory=ThermalConfig)
     """Motor thermal model (casing and winding temperature per joint)."""
-    seed: int = 0
+    seed: Annotated[int, Range(0, 2**32 - 1)] = 0
     """Seed of the noise generator."""
 
     def validate(self, source: str) -> None:
-        require(self.latency_ticks >= 0, "must be >= 0", source=source, key="latency_ticks", found=self.latency_ticks)
-        require(self.pd_period > 0, "must be > 0", source=source, key="pd_period", found=self.pd_period)
         n_sub = self.pd_period / self.scene.timestep
         require(
             abs(n_sub - round(n_sub)) < 1e-9,

@@ -8,7 +8,7 @@ midpoint at the origin facing +x. Surface normals point out of the surface, towa
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import mujoco
 import numpy as np
@@ -16,9 +16,23 @@ from numpy.typing import NDArray
 
 from hal.robot.description import RobotDescription, Side
 from hal.robot.mujoco_model import ENV_CONAFFINITY, ENV_CONTYPE, build_robot_spec
-from hal.schema import require
+from hal.schema import Range, require
 
 Vec3 = tuple[float, float, float]
+WorldCoord = Annotated[float, Range(-100.0, 100.0)]
+"""A world coordinate [m]."""
+Direction = Annotated[float, Range(-1.0, 1.0)]
+"""A component of a direction (a unit vector, or near one)."""
+Length = Annotated[float, Range(0.0, 10.0, lo_open=True)]
+"""An extent of a panel [m]."""
+Friction = Annotated[float, Range(0.0, 5.0)]
+"""A MuJoCo sliding friction coefficient."""
+Unit = Annotated[float, Range(0.0, 1.0)]
+"""A MuJoCo impedance dmin/dmax/midpoint, or the width [m]."""
+TimeConstant = Annotated[float, Range(0.0, 1.0, lo_open=True)]
+"""A contact time constant [s]."""
+DampingRatio = Annotated[float, Range(0.0, 10.0, lo_open=True)]
+ImpPower = Annotated[float, Range(1.0, 10.0)]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -27,15 +41,15 @@ class SurfaceConfig:
 
     enabled: bool = True
     """False removes the panel from the scene."""
-    center: Vec3
+    center: tuple[WorldCoord, WorldCoord, WorldCoord]
     """Centre of the contact face, world frame [m]."""
-    normal: Vec3
+    normal: tuple[Direction, Direction, Direction]
     """Outward unit normal of the contact face (towards the robot)."""
-    size: tuple[float, float]
+    size: tuple[Length, Length]
     """Extent of the face [m]: (width along the horizontal in-plane axis, height)."""
-    thickness: float = 0.05
+    thickness: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.05
     """Panel thickness behind the face [m]."""
-    friction: float = 0.8
+    friction: Friction = 0.8
     """Sliding friction coefficient against the hands."""
 
     def validate(self, source: str) -> None:
@@ -47,14 +61,6 @@ class SurfaceConfig:
             key="normal",
             found=self.normal,
         )
-        require(
-            min(self.size) > 0 and self.thickness > 0,
-            "size and thickness must be positive",
-            source=source,
-            key="size",
-            found=self.size,
-        )
-        require(self.friction >= 0, "friction must be >= 0", source=source, key="friction", found=self.friction)
 
     def unit_normal(self) -> NDArray[np.float64]:
         n = np.asarray(self.normal, dtype=float)
@@ -84,27 +90,22 @@ def _default_support_surface() -> SurfaceConfig:
 class ContactConfig:
     """Contact model parameters (MuJoCo)."""
 
-    ground_friction: float = 1.0
+    ground_friction: Annotated[float, Range(0.0, 5.0, lo_open=True)] = 1.0
     """Foot-floor sliding friction coefficient."""
-    solref: tuple[float, float] = (0.01, 1.0)
-    """Contact stiffness/damping as (time constant [s], damping ratio)."""
-    solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
+    solref: tuple[TimeConstant, DampingRatio] = (0.01, 1.0)
+    """Contact stiffness/damping as (time constant [s], damping ratio) (MuJoCo's negative
+    direct stiffness/damping form is not accepted)."""
+    solimp: tuple[Unit, Unit, Unit, Unit, ImpPower] = (0.95, 0.99, 0.001, 0.5, 2.0)
+    """Impedance (dmin, dmax, width [m], midpoint, power), as MuJoCo's `solimp`."""
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
     """Elliptic: the pyramidal cone lets loaded feet creep several mm/s."""
-    impratio: float = 100.0
+    impratio: Annotated[float, Range(1.0, 1000.0)] = 100.0
     """Frictional-to-normal impedance ratio; high values stop creep under load."""
     foot_contacts: Literal["edges", "all"] = "edges"
     """Which sole capsules touch the floor. "edges": the two outer long capsules, i.e. four
     contact points at the corners of the sole (the hull loses 8 mm per side at the toe); "all":
     all seven (14 contacts per foot). On a flat rigid floor the inner capsules carry no
     information and cost more than half the physics time."""
-
-    def validate(self, source: str) -> None:
-        require(
-            self.ground_friction > 0, "must be > 0", source=source, key="ground_friction", found=self.ground_friction
-        )
-        require(self.solref[0] > 0, "time constant must be > 0", source=source, key="solref", found=self.solref)
-        require(self.impratio >= 1, "must be >= 1", source=source, key="impratio", found=self.impratio)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -116,13 +117,10 @@ class SceneConfig:
     contact: ContactConfig = field(default_factory=ContactConfig)
     working_side: Side = "right"
     """The hand carrying the F/T sensor and doing the task; the other one braces."""
-    timestep: float = 0.001
+    timestep: Annotated[float, Range(0.0, 0.005, lo_open=True)] = 0.001
     """Physics step [s] (the PD law is evaluated at every step, like a motor driver)."""
     mesh_dir: str | None = None
     """Optional directory of visual meshes named `<body>.stl|.obj` (visual only)."""
-
-    def validate(self, source: str) -> None:
-        require(0 < self.timestep <= 0.005, "must be in (0, 0.005]", source=source, key="timestep", found=self.timestep)
 
 
 TASK_SURFACE = "task_surface"

@@ -18,33 +18,33 @@ The safety supervisor runs its own estimator (`safety.thermal`); it never reads 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hal.robot.description import NUM_JOINTS, RobotDescription
-from hal.schema import require
+from hal.schema import MaxLen, Range
 
 FloatArray = NDArray[np.float64]
+TimeConstantS = Annotated[float, Range(0.0, 36_000.0, lo_open=True)]
+"""A thermal time constant [s] (at most 10 h)."""
+RiseC = Annotated[float, Range(0.0, 2000.0, lo_open=True)]
+"""A steady-state temperature rise at the peak torque [deg C] (an extrapolation: ~400..750)."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class MotorThermalClass:
     """Thermal parameters of one motor class."""
 
-    winding_time_constant_s: float
+    winding_time_constant_s: TimeConstantS
     """Winding time constant [s]."""
-    casing_time_constant_s: float
+    casing_time_constant_s: TimeConstantS
     """Casing time constant [s]."""
-    winding_rise_at_peak_c: float
+    winding_rise_at_peak_c: RiseC
     """Steady-state winding rise above ambient at the peak torque [deg C]."""
-    casing_rise_at_peak_c: float
+    casing_rise_at_peak_c: RiseC
     """Steady-state casing rise above ambient at the peak torque [deg C]."""
-
-    def validate(self, source: str) -> None:
-        keys = ("winding_time_constant_s", "casing_time_constant_s", "winding_rise_at_peak_c", "casing_rise_at_peak_c")
-        for k in keys:
-            require(getattr(self, k) > 0, "must be > 0", source=source, key=k, found=getattr(self, k))
 
 
 def _default_classes() -> dict[str, MotorThermalClass]:
@@ -66,17 +66,12 @@ class ThermalConfig:
 
     enabled: bool = True
     """False reports a constant ambient temperature (the previous behaviour)."""
-    classes: dict[str, MotorThermalClass] = field(default_factory=_default_classes)
+    classes: Annotated[dict[str, MotorThermalClass], MaxLen(64)] = field(default_factory=_default_classes)
     """Parameters per motor class name (keys of the robot data's `motor_classes`)."""
-    time_scale: float = 1.0
+    time_scale: Annotated[float, Range(0.0, 1000.0, lo_open=True)] = 1.0
     """Speeds up heating and cooling (tests: 10 runs the thermal transient 10x faster)."""
     quantise: bool = True
     """Report whole degrees, as the G1's int16 temperature fields do."""
-
-    def validate(self, source: str) -> None:
-        require(self.time_scale > 0, "must be > 0", source=source, key="time_scale", found=self.time_scale)
-        for name, c in self.classes.items():
-            c.validate(f"{source}: thermal.classes.{name}")
 
 
 class MotorThermalModel:

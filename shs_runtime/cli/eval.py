@@ -8,6 +8,14 @@
 Each run writes ``<exp>_<controller>.json/.csv`` and re-renders ``report.md`` and the PNG plots
 from every table in the output directory (so running several controllers into one directory
 builds up the comparison, with the Generic-vs-SHS statistics once both are there).
+
+Exit codes (the rule of every SHS command): 0 the experiment ran and the report is written
+(falls and failed trials are results, recorded in the tables, not a failure of the command);
+2 bad input or an unavailable backend: a bad argument (argparse, or a value out of its range:
+one `shs-eval: error: argument: key '--KEY': ...` line), an unreadable or malformed file (a
+result table, ``wall_times.json``, a policy bundle; the line names the file and the key), an
+output directory that can not be written, or a backend that fails. Never a traceback for
+those. (shs-eval has no exit 1.)
 """
 
 from __future__ import annotations
@@ -18,24 +26,51 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Any, Literal
 
-from hal.errors import ShsError
+from hal.errors import ConfigError, ShsError
+from hal.schema import Range, from_dict, parse_json, read_text, require
 from shs_runtime.eval.experiments import CONTROLLERS, exp_specs, run_many
 from shs_runtime.eval.report import plot_traces, write_report, write_tables
+
+EXIT_OK, EXIT_INPUT = 0, 2
 
 
 @dataclass(frozen=True, kw_only=True)
 class EvalConfig:
-    """What one `shs-eval` invocation runs."""
+    """What one `shs-eval` invocation runs (built from the arguments by `hal.schema.from_dict`)."""
 
-    experiment: str
-    controller: str = "bracing"
-    out: Path = Path("shs_eval_results")
+    experiment: Literal["exp1", "exp2", "transfer", "report"]
+    controller: Literal["bracing", "generic", "modular", "policy"] = "bracing"
+    out: str = "shs_eval_results"
+    """Output directory."""
     bundle: str | None = None
-    trials: int = 3
-    jobs: int = 2
+    """Policy bundle directory (`controller` "policy" only)."""
+    trials: Annotated[int, Range(1, 100)] = 3
+    """Trials per condition (sets the work: each trial is a sim run of up to a minute)."""
+    jobs: Annotated[int, Range(1, 64)] = 2
+    """Parallel sim processes."""
     quick: bool = False
     """Shorter version (C only / two forces, one trial) for smoke tests."""
+
+    def validate(self, source: str) -> None:
+        out = Path(self.out)
+        require(
+            not out.exists() or out.is_dir(),
+            "not a directory",
+            source=source,
+            key="out",
+            expected="an output directory",
+            found=self.out,
+        )
+        if self.controller == "policy":
+            require(
+                self.bundle is not None,
+                "--controller policy needs a bundle",
+                source=source,
+                key="bundle",
+                expected="a policy bundle directory",
+            )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,10 +86,63 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def config_from_args(args: argparse.Namespace) -> EvalConfig:
+    """The `EvalConfig` of parsed arguments; a refused value names its option (`--trials`)."""
+    data: dict[str, Any] = {
+        "experiment": args.experiment,
+        "controller": args.controller,
+        "out": str(args.out),
+        "bundle": args.bundle,
+        "trials": args.trials,
+        "jobs": args.jobs,
+        "quick": args.quick,
+    }
+    try:
+        return from_dict(EvalConfig, data, source="argument")
+    except ConfigError as exc:
+        key = f"--{exc.key}" if exc.key and exc.key != "experiment" else exc.key
+        raise ConfigError(exc.message, source="argument", key=key, expected=exc.expected, found=exc.found) from exc
+
+
+def load_wall_times(path: Path) -> dict[str, float]:
+    """``wall_times.json`` (experiment name -> wall time [s]); {} when there is none."""
+    if not path.exists():
+        return {}
+    data = parse_json(read_text(path, what="wall-time table"), str(path))
+    require(isinstance(data, dict), "expected a JSON object", source=str(path), key="(top level)", found=data)
+    out: dict[str, float] = {}
+    for k, v in data.items():
+        require(
+            isinstance(v, int | float) and not isinstance(v, bool) and v >= 0,
+            "expected a wall time [s]",
+            source=str(path),
+            key=k,
+            expected="a number >= 0",
+            found=v,
+        )
+        out[k] = float(v)
+    return out
+
+
 def run(cfg: EvalConfig, progress: bool = True) -> Path:
     """Run one experiment for one controller; returns the report path."""
+    out = Path(cfg.out)
     if cfg.experiment == "report":
-        return write_report(cfg.out)
+        require(
+            out.is_dir(),
+            "no results directory",
+            source="argument",
+            key="--out",
+            found=cfg.out,
+            expected="a directory written by shs-eval",
+        )
+        return write_report(out)
+    walls_path = out / "wall_times.json"
+    walls = load_wall_times(walls_path)  # refused before the runs, not after them
+    if cfg.controller == "policy" and cfg.bundle is not None:
+        from policies.bundle import load_bundle
+
+        load_bundle(cfg.bundle)  # a bad bundle is refused here, not in every trial
     kw: dict[str, object] = {}
     if cfg.quick:
         kw = {"positions": ("C",)} if cfg.experiment == "exp1" else {"forces": (25.0,)}
@@ -63,34 +151,28 @@ def run(cfg: EvalConfig, progress: bool = True) -> Path:
     results = run_many(specs, jobs=cfg.jobs, progress=progress)
     wall = time.perf_counter() - t0
     name = f"{cfg.experiment}_{cfg.controller}"
-    write_tables(results, cfg.out, name)
-    walls_path = cfg.out / "wall_times.json"
-    walls = json.loads(walls_path.read_text()) if walls_path.exists() else {}
+    write_tables(results, out, name)
     walls[name] = wall
     walls_path.write_text(json.dumps(walls, indent=1) + "\n")
     if cfg.experiment == "exp2":
-        plot_traces(results, cfg.out / f"fig6_traces_55N_{cfg.controller}.png")
-    return write_report(cfg.out, walls)
+        plot_traces(results, out / f"fig6_traces_55N_{cfg.controller}.png")
+    return write_report(out, walls)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    cfg = EvalConfig(
-        experiment=args.experiment,
-        controller=args.controller,
-        out=args.out,
-        bundle=args.bundle,
-        trials=args.trials,
-        jobs=args.jobs,
-        quick=args.quick,
-    )
     try:
+        cfg = config_from_args(args)
         path = run(cfg, progress=not args.no_progress)
     except ShsError as exc:
         print(f"shs-eval: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_INPUT
+    except OSError as exc:  # e.g. the output directory can not be written
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"shs-eval: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_INPUT
     print(f"shs-eval: report written to {path}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -16,9 +16,10 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from hal.errors import ConfigError, ShsError
+from hal.schema import Range, arg_type
 from policies.bundle import PolicyBundle, load_bundle, manifest_to_dict
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, format_layout, layout_table
 from policies.wbkr import K_STAR_PARTS, K_T_PARTS
@@ -131,9 +132,10 @@ class CheckConfig:
     """What `shs-policy check` runs."""
 
     bundle: Path
-    seconds: float = 3.0
+    seconds: Annotated[float, Range(0.0, 3600.0, lo_open=True)] = 3.0
     """Time in ACTIVE, after the 2 s ramp and 1 s hold [s]."""
-    seed: int = 0
+    seed: Annotated[int, Range(0, 2**32 - 1)] = 0
+    """Seed of the sim's noise generator."""
     strict: bool = False
     """Also fail on a fall or any safety fault (an untrained bundle will fall)."""
 
@@ -147,6 +149,7 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
     from hal.sim.backend import SimBackend, SimConfig
     from hal.sim.scene import SceneConfig
     from policies.task import SceneSurfaces, policy_for_scene
+    from shs_runtime.eval.truth import TruthSink
     from shs_runtime.runner import Runner, RunnerConfig
 
     if cfg.seconds <= 0:
@@ -165,8 +168,9 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
         control_dt=runner_cfg.pd_period * runner_cfg.control_decimation,
         pd_period=runner_cfg.pd_period,
     )
-    runner = Runner(SimBackend(sim_cfg), controller=controller, task=task, config=runner_cfg,
-                    working_side=bundle.working_side)
+    backend = SimBackend(sim_cfg)
+    runner = Runner(backend, controller=controller, task=task, config=runner_cfg,
+                    working_side=bundle.working_side, inline_sinks=[TruthSink(backend)])
     duration = runner_cfg.ramp_duration + runner_cfg.hold_duration + cfg.seconds
     summary = runner.run(duration, handle_signals=False)
     rep = controller.report()
@@ -231,8 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", action="store_true", help="print JSON")
     c = sub.add_parser("check", help="load, run a few seconds in the sim, report actions and latency")
     c.add_argument("bundle", type=Path, help="bundle directory")
-    c.add_argument("--seconds", type=float, default=3.0, help="time in ACTIVE [s] (default 3)")
-    c.add_argument("--seed", type=int, default=0, help="sim noise seed")
+    c.add_argument("--seconds", type=arg_type(CheckConfig, "seconds"), default=3.0,
+                   help="time in ACTIVE [s] (default 3)")
+    c.add_argument("--seed", type=arg_type(CheckConfig, "seed"), default=0, help="sim noise seed")
     c.add_argument("--strict", action="store_true", help="also fail on a fall or any safety fault")
     c.add_argument("--json", action="store_true", help="print JSON")
     return p

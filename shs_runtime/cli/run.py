@@ -21,20 +21,25 @@ import json
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from hal.backend import Backend
 from hal.errors import ConfigError, NotAvailableError, ShsError
 from hal.g1.config import G1Config
-from hal.schema import from_dict, load_yaml
+from hal.robot.description import Side
+from hal.schema import Range, arg_type, from_dict, load_yaml
 from hal.sim.backend import SimBackend, SimConfig
 from hal.sim.viewer import SimViewer
 from policies.controller import Controller
 from policies.dual_policy import SupportReference
 from safety.config import load_safety_config
 from safety.estop import EStopConfig, KeyboardEStop, ZenohEStop
+from shs_runtime.eval.truth import TruthConfig, TruthSink
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary, TaskFn
-from shs_runtime.sinks import TickRecord
+from shs_runtime.sinks import Sink, TickRecord
+
+if TYPE_CHECKING:
+    from shs_runtime.eval.experiments import MainJob
 
 BACKENDS = ("sim", "g1", "replay")
 CONTROLLERS = ("bracing", "hold", "policy")
@@ -51,8 +56,8 @@ class RunConfig:
     """Policy bundle directory (required with controller policy)."""
     support: str | None = None
     """TRSO support-configuration file giving the policy's k* (default: bundled T1)."""
-    duration: float = 10.0
-    """Run time after start [s] (ramp and hold included)."""
+    duration: Annotated[float, Range(0.0, 86_400.0, lo_open=True)] = 10.0
+    """Run time after start [s] (ramp and hold included; at most a day)."""
     sim: SimConfig = field(default_factory=SimConfig)
     g1: G1Config = field(default_factory=G1Config)
     """The G1 over DDS (backend g1): domain, interface, expected robot type, timeouts."""
@@ -61,10 +66,8 @@ class RunConfig:
     """Open the interactive MuJoCo viewer (sim only, needs a display; implies real time)."""
     estop: EStopConfig = field(default_factory=EStopConfig)
     """E-stop inputs: the terminal (on by default, only on a tty) and Zenoh (off by default)."""
-
-    def validate(self, source: str) -> None:
-        if self.duration <= 0:
-            raise ConfigError("must be > 0", source=source, key="duration", found=self.duration)
+    truth: TruthConfig = field(default_factory=TruthConfig)
+    """Sim ground-truth evaluation (sim only): sampling and the truth-based fall threshold."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,16 +83,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--bundle", type=Path, help="policy bundle directory (with --controller policy)")
     p.add_argument("--support", type=Path, help="TRSO support configuration for the policy's k* (default: T1)")
-    p.add_argument("--duration", type=float, help="run time [s] (default: 10)")
+    p.add_argument("--duration", type=arg_type(RunConfig, "duration"), help="run time [s] (default: 10)")
     p.add_argument("--config", type=Path, help="YAML file with RunConfig keys (backend, sim, runner...)")
     p.add_argument("--summary-json", type=Path, help="write the run summary as JSON to this file")
     p.add_argument("--realtime", action="store_true", help="sim: advance physics in wall-clock time")
     p.add_argument("--viewer", action="store_true", help="sim: open the MuJoCo viewer (needs a display)")
-    p.add_argument("--seed", type=int, help="sim: noise seed")
+    p.add_argument("--seed", type=arg_type(SimConfig, "seed"), help="sim: noise seed")
     p.add_argument("--quiet", action="store_true", help="print only errors")
     g = p.add_argument_group("g1")
     g.add_argument("--network-interface", metavar="IF", help="g1: interface facing the robot (eth0; lo for a bridge)")
-    g.add_argument("--domain-id", type=int, metavar="N", help="g1: DDS domain (default 0, the robot's)")
+    g.add_argument("--domain-id", type=arg_type(G1Config, "domain_id"), metavar="N",
+                   help="g1: DDS domain (default 0, the robot's)")
     s = p.add_argument_group("safety")
     s.add_argument("--safety-config", type=Path, help="YAML file of safety thresholds (safety/default_safety.yaml)")
     s.add_argument("--no-keyboard", action="store_true", help="do not read e-stop / reset keys from the terminal")
@@ -118,8 +122,6 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     if cfg.controller == "policy" and not cfg.bundle:
         raise ConfigError("--controller policy needs --bundle DIR", source="argument", key="--bundle")
     if args.duration is not None:
-        if args.duration <= 0:
-            raise ConfigError("must be > 0", source="argument", key="--duration", found=args.duration)
         cfg = replace(cfg, duration=args.duration)
     sim = cfg.sim
     if args.realtime or args.viewer:
@@ -171,9 +173,27 @@ def make_backend(cfg: RunConfig) -> Backend:
 
 
 def make_controller(cfg: RunConfig) -> tuple[Controller | None, TaskFn | None]:
-    """The ACTIVE controller and its task (None, None: the runner's hold)."""
+    """The ACTIVE controller and its task (None, None: the runner's hold).
+
+    Called before the backend is built: a refusal (bundle, geometry) comes before anything opens.
+
+    Raises:
+        ConfigError: the task needs surface geometry that this backend does not have (on any
+            backend but the sim the scene's geometry is not the robot's surroundings), or the
+            bundle does not match the runtime.
+        BundleError: the bundle is refused.
+    """
     if cfg.controller != "policy":
         return None, None
+    if cfg.backend != "sim":
+        raise ConfigError(
+            "the policy task needs the task and support surface geometry from a calibration file, "
+            f"which this build can not load yet; on backend {cfg.backend} the sim scene's geometry is not used",
+            source="argument",
+            key="--controller",
+            expected="--backend sim, or --controller hold",
+            found="policy",
+        )
     from policies.task import SceneSurfaces, policy_for_scene
 
     sc, r = cfg.sim.scene, cfg.runner
@@ -185,17 +205,32 @@ def make_controller(cfg: RunConfig) -> tuple[Controller | None, TaskFn | None]:
     assert cfg.bundle is not None
     return policy_for_scene(cfg.bundle, surfaces, working_side=sc.working_side,
                             control_dt=r.pd_period * r.control_decimation, pd_period=r.pd_period,
-                            support=support_reference(cfg.support))
+                            support=support_reference(cfg.support, sc.working_side))
 
 
-def support_reference(path: str | None) -> SupportReference:
+def evaluation_sinks(backend: Backend, cfg: RunConfig, job: MainJob | None) -> list[Sink]:
+    """Inline evaluation sinks: in the sim, the truth statistics and the main job's results."""
+    if not isinstance(backend, SimBackend):
+        return []
+    sinks: list[Sink] = [TruthSink(backend, cfg.truth)]
+    if job is not None:
+        sinks.append(job.sink(backend))  # after the truth: its episode criteria use the truth's fall
+    return sinks
+
+
+def support_reference(path: str | None, working_side: Side) -> SupportReference:
     """k* for the policy from a TRSO support configuration (the bundled T1 by default).
 
-    An invalid (failed) configuration is refused by the loader, naming the violations.
+    An invalid (failed) configuration, or one solved for the other working side, is refused by
+    the loader, naming the file and key.
     """
     from shs_runtime.trso.support import SupportConfiguration, load_bundled_configuration
 
-    config = load_bundled_configuration("T1") if path is None else SupportConfiguration.load(path)
+    config = (
+        load_bundled_configuration("T1", working_side=working_side)
+        if path is None
+        else SupportConfiguration.load(path, working_side=working_side)
+    )
     return SupportReference(k_star=tuple(float(v) for v in config.k_star))
 
 
@@ -288,12 +323,12 @@ def main(argv: list[str] | None = None) -> int:
 
             job = MainJob()
             cfg = replace(cfg, sim=job.sim_config(cfg.sim), duration=cfg.duration if args.duration else job.duration)
-        backend = make_backend(cfg)
         controller, task = (job.controller, job.task) if job is not None else make_controller(cfg)
+        backend = make_backend(cfg)
         runner = Runner(backend, controller=controller, task=task, config=cfg.runner,
                         working_side=cfg.sim.scene.working_side,
                         sinks=[] if args.quiet else [EventPrinter()],
-                        inline_sinks=[job.sink(backend)] if isinstance(backend, SimBackend) and job is not None else ())
+                        inline_sinks=evaluation_sinks(backend, cfg, job))
         viewer = None
         if cfg.viewer:
             assert isinstance(backend, SimBackend)
@@ -315,8 +350,8 @@ def main(argv: list[str] | None = None) -> int:
         print(format_summary(summary))
         if g1_frames is not None:
             print("  g1 frames    " + ", ".join(f"{k} {v}" for k, v in g1_frames.as_dict().items()))
-        if job is not None:
-            print(job.format(job.result(fell=summary.fell)))
+        if job is not None and summary.task:
+            print(job.format(summary.task))
     failed = summary.fell or bool(summary.faults) or summary.error is not None
     return 1 if failed else 0
 

@@ -4,15 +4,24 @@
     shs-trso generic DIR --out GENERIC.yaml [--json]
     shs-trso show CONFIG.yaml [--png OUT.png]
 
-Exit codes: 0 success; 1 bad input (a file or argument is refused, the message names the
-key); 2 the solve failed (the configuration is still written, marked failed, so the
-violations can be inspected; `SupportConfiguration.load` refuses it).
+Exit codes (the rule of every SHS command):
+
+- 0: success;
+- 1: the command ran and its result is a failure: `optimise` solved and the solution violates
+  a requirement (the configuration is still written, marked failed, so the violations can be
+  inspected; `SupportConfiguration.load` refuses it), or `show` shows such a configuration. A
+  failed optimisation is a result, not bad input;
+- 2: bad input, nothing was solved: an unreadable or malformed file (region, settings,
+  configuration), a refused value, a bad argument (argparse), an output path that can not be
+  written, or fewer than two valid configurations for `generic`. One line on stderr,
+  `shs-trso: error: FILE: key 'KEY': ...`, never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,10 +30,10 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hal.errors import ShsError
+from hal.errors import ConfigError, ShsError
 from hal.schema import load_config
 
-EXIT_OK, EXIT_INPUT, EXIT_FAILED = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -74,11 +83,12 @@ def cmd_optimise(a: OptimiseArgs) -> int:
 
     region = load_region(a.region)
     settings = load_config(TrsoSettings, a.settings) if a.settings else TrsoSettings()
+    _check_out(a.out)  # before a solve that may take minutes
     if not a.json:
         print(f"shs-trso: solving {region.name} ({region.n_samples} samples) from {a.region} ...", flush=True)
     result = optimise(region, settings, gradients=a.gradients)
     cfg = result.configuration
-    a.out.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(a.out)
     cfg.save(a.out)
     if a.json:
         print(json.dumps(_summary(cfg, a.out), indent=2))
@@ -100,17 +110,18 @@ def cmd_optimise(a: OptimiseArgs) -> int:
 def cmd_generic(directory: Path, out: Path, as_json: bool) -> int:
     from shs_runtime.trso.generic import compute_generic, load_configurations
 
+    _check_out(out)
     configs, names, skipped = load_configurations(directory)
     for s in skipped:
         print(f"shs-trso: skipped {s}", file=sys.stderr)
     if len(configs) < 2:
         print(
-            f"shs-trso: {directory}: need at least 2 valid support configurations, found {len(configs)}",
+            f"shs-trso: error: {directory}: need at least 2 valid support configurations, found {len(configs)}",
             file=sys.stderr,
         )
         return EXIT_INPUT
     gen = compute_generic(configs, names)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(out)
     gen.save(out)
     summary = {
         "out": str(out),
@@ -135,14 +146,39 @@ def cmd_generic(directory: Path, out: Path, as_json: bool) -> int:
 
 def cmd_show(config: Path, png: Path | None, region: Path | None) -> int:
     from shs_runtime.trso.plot import diagnostics_table, plot_configuration
+    from shs_runtime.trso.regions import load_region
     from shs_runtime.trso.support import SupportConfiguration
 
     cfg = SupportConfiguration.load(config, allow_invalid=True)
-    print(diagnostics_table(cfg))
     out = png if png is not None else config.with_suffix(".png")
+    _check_out(out, "--png")
+    if region is not None:
+        load_region(region)  # refused before anything is printed or written
+    print(diagnostics_table(cfg))
+    _make_parent(out)
     plot_configuration(cfg, out, region)
     print(f"shs-trso: wrote {out}")
     return EXIT_OK if cfg.valid else EXIT_FAILED
+
+
+def _check_out(out: Path, option: str = "--out") -> None:
+    """Refuse an output path that can not be written (before any work; nothing is created)."""
+    if out.is_dir():
+        raise ConfigError("is a directory", source="argument", key=option, expected="a file path", found=str(out))
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ConfigError(
+            f"cannot create a file under {parent}: not a directory", source="argument", key=option, found=str(out)
+        )
+    if not os.access(parent, os.W_OK):
+        raise ConfigError(f"cannot write into {parent}", source="argument", key=option, found=str(out))
+
+
+def _make_parent(out: Path) -> None:
+    """Create the output's directory (after the inputs were accepted and the work is done)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,7 +219,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_generic(args.directory, args.out, args.json)
         return cmd_show(args.config, args.png, args.region)
     except ShsError as exc:
-        print(f"shs-trso: {exc}", file=sys.stderr)
+        print(f"shs-trso: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as exc:  # e.g. the output can not be written
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"shs-trso: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_INPUT
 
 

@@ -18,15 +18,16 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
 from hal.errors import UnknownNameError
-from hal.robot.description import default_description
+from hal.robot.description import default_description, quat_to_matrix
 from hal.robot.pinocchio_model import RobotKinematics
+from hal.schema import MaxLen, Range
 from hal.sim.backend import NoiseConfig, SimBackend, SimConfig
 from hal.sim.scene import SceneConfig
 from policies.bracing import (
@@ -35,13 +36,14 @@ from policies.bracing import (
     BracingController,
     add_tip_frames,
     state_in_H,
-    yaw_of,
 )
 from policies.controller import Controller, TaskCommand
 from policies.modular import ModularController
+from policies.wbkr import yaw_of
 from shs_runtime.eval import metrics as mt
 from shs_runtime.eval.support import bundled_region, support_reference, surface_calibration
-from shs_runtime.runner import Runner, RunnerConfig
+from shs_runtime.eval.truth import TruthSink
+from shs_runtime.runner import Runner, RunnerConfig, RunSummary
 from shs_runtime.sinks import TickRecord
 from shs_runtime.tasks import FigureEight, RegionGeometry, StaticForceSteps, Window, world_to_H
 
@@ -64,17 +66,19 @@ class TrialSpec:
     region: str = "T1"
     position: str = "C"
     """Experiment 1 target position (C, UL, UR, LL, LR)."""
-    force: float = 25.0
+    force: Annotated[float, Range(0.0, 1000.0)] = 25.0
     """Experiments 2/3: target force [N]."""
-    trial: int = 0
-    seed: int = 0
+    trial: Annotated[int, Range(0, 1000)] = 0
+    seed: Annotated[int, Range(0, 2**31 - 1)] = 0
     randomise: bool = True
     bundle: str | None = None
-    levels: tuple[float, ...] = tuple(float(f) for f in range(0, 81, 10))
-    hold: float = 2.5
-    settle: float = 1.0
-    cycles: int = 4
-    task_friction: float | None = None
+    levels: Annotated[tuple[Annotated[float, Range(0.0, 1000.0)], ...], MaxLen(100)] = tuple(
+        float(f) for f in range(0, 81, 10)
+    )
+    hold: Annotated[float, Range(0.0, 600.0, lo_open=True)] = 2.5
+    settle: Annotated[float, Range(0.0, 600.0)] = 1.0
+    cycles: Annotated[int, Range(1, 1000)] = 4
+    task_friction: Annotated[float, Range(0.0, 3.0, lo_open=True)] | None = None
     """Task-surface friction coefficient (None: the scene default, 0.6), before randomisation."""
 
     @property
@@ -136,7 +140,7 @@ class EvalSink:
             return
         st = r.state
         if self.yaw0 is None:
-            self.yaw0 = yaw_of(st.imu_quat)
+            self.yaw0 = yaw_of(quat_to_matrix(st.imu_quat))
         truth = self.backend.truth
         on_task = truth.hand_contact[self.side] == "task_surface"
         f = float(-(truth.hand_force[self.side] @ -self.n_world)) if on_task else 0.0
@@ -164,6 +168,26 @@ class EvalSink:
 
     def close(self) -> None:
         pass
+
+    def trial_data(self, spec: TrialSpec, task: StaticForceSteps | FigureEight, *, fell: bool) -> TrialData:
+        """The recorded rows as a `TrialData` of `spec` on `task` (metrics not yet computed)."""
+        rows = self.rows
+        return TrialData(
+            spec=spec,
+            t=np.array([r[0] for r in rows]),
+            force=np.array([r[1] for r in rows]),
+            target_force=np.array([r[2] for r in rows]),
+            contact=np.array([r[3] for r in rows], dtype=bool),
+            p_hand=np.array([r[4] for r in rows]).reshape(-1, 3),
+            p_target=np.array([r[5] for r in rows]).reshape(-1, 3),
+            shoulder=np.array([r[6] for r in rows]).reshape(-1, 3),
+            has_cmd=np.array([r[7] for r in rows], dtype=bool),
+            normal_H=self.n_world,
+            windows=task.windows(),
+            cycle_starts=task.cycle_starts() if isinstance(task, FigureEight) else [],
+            period=task.period if isinstance(task, FigureEight) else 0.0,
+            fell=fell,
+        )
 
 
 def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
@@ -221,7 +245,6 @@ def make_controller(
         from hal.errors import ConfigError
         from policies.bundle import load_bundle
         from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
-        from policies.dual_policy import SurfaceCalibration as PolicyCalibration
 
         if bundle is None:
             raise ConfigError(
@@ -233,10 +256,7 @@ def make_controller(
         ref = support_reference(reg, "shs")
         cal = surface_calibration(reg, ref.foot_midpoint_world)
         pcfg = DualPolicyConfig(
-            calibration=PolicyCalibration(
-                d_hat=cal.support_distance,
-                n_S_H=(float(cal.support_normal_H[0]), float(cal.support_normal_H[1]), float(cal.support_normal_H[2])),
-            ),
+            calibration=cal,
             support=SupportReference(joint_q=tuple(float(v) for v in ref.q_support)),
         )
         return DualPolicyController(load_bundle(bundle), pcfg), ref.foot_midpoint_world, 2.0
@@ -269,33 +289,25 @@ def run_trial(spec: TrialSpec) -> TrialData:
     n_world = np.asarray(sim_cfg.scene.task_surface.unit_normal())
     sink = EvalSink(backend, task, n_world)
     runner = Runner(
-        backend, controller=ctrl, task=task, inline_sinks=[sink], config=RunnerConfig(finally_damping_s=0.05)
+        backend,
+        controller=ctrl,
+        task=task,
+        inline_sinks=[TruthSink(backend), sink],
+        config=RunnerConfig(finally_damping_s=0.05),
     )
     duration = task.t_end + 0.5
     w0 = time.perf_counter()
     summary = runner.run(duration, handle_signals=False)
-    wall = time.perf_counter() - w0
-    rows = sink.rows
-    data = TrialData(
-        spec=spec,
-        t=np.array([r[0] for r in rows]),
-        force=np.array([r[1] for r in rows]),
-        target_force=np.array([r[2] for r in rows]),
-        contact=np.array([r[3] for r in rows], dtype=bool),
-        p_hand=np.array([r[4] for r in rows]).reshape(-1, 3),
-        p_target=np.array([r[5] for r in rows]).reshape(-1, 3),
-        shoulder=np.array([r[6] for r in rows]).reshape(-1, 3),
-        has_cmd=np.array([r[7] for r in rows], dtype=bool),
-        normal_H=n_world,
-        windows=task.windows(),
-        cycle_starts=task.cycle_starts() if isinstance(task, FigureEight) else [],
-        period=task.period if isinstance(task, FigureEight) else 0.0,
-        fell=bool(summary.fell),
-        metrics={"final_mode": summary.final_mode, "faults": [f["reason"] for f in summary.faults][:3]},
-        wall_time_s=wall,
-        sim_time_s=summary.duration_s,
-    )
-    data.metrics = {**data.metrics, **trial_metrics(data)}
+    data = sink.trial_data(spec, task, fell=bool(summary.fell))
+    data.wall_time_s = time.perf_counter() - w0
+    data.sim_time_s = summary.duration_s
+    faults = {
+        "final_mode": summary.final_mode,
+        "faults": [f["reason"] for f in summary.faults][:3],
+        "fault_kinds": summary.safety["fault_kinds"],
+        "first_fault_s": summary.faults[0]["tick"] * runner.config.pd_period if summary.faults else None,
+    }
+    data.metrics = {**faults, **trial_metrics(data)}
     return data
 
 
@@ -462,40 +474,67 @@ class MainJob:
         """The run's sim config with the robot placed at the support configuration's feet."""
         return dataclasses.replace(base, initial_base_xy=self.foot)
 
-    def sink(self, backend: SimBackend) -> EvalSink:
-        self._sink = EvalSink(backend, self.task, np.asarray(backend.config.scene.task_surface.unit_normal()))
+    def sink(self, backend: SimBackend) -> MainJobSink:
+        """The job's evaluation sink for `Runner(inline_sinks=[TruthSink(backend), job.sink(backend)])`:
+        it records the run and contributes `summary.task` (after the truth sink, so its episode
+        criteria see the truth-based `fell`)."""
+        self._sink = MainJobSink(self, backend)
         return self._sink
 
     def result(self, fell: bool = False) -> dict[str, Any]:
-        s = self._sink
-        rows = s.rows
-        d = TrialData(
-            spec=self.spec,
-            t=np.array([r[0] for r in rows]),
-            force=np.array([r[1] for r in rows]),
-            target_force=np.array([r[2] for r in rows]),
-            contact=np.array([r[3] for r in rows], dtype=bool),
-            p_hand=np.array([r[4] for r in rows]).reshape(-1, 3),
-            p_target=np.array([r[5] for r in rows]).reshape(-1, 3),
-            shoulder=np.array([r[6] for r in rows]).reshape(-1, 3),
-            has_cmd=np.array([r[7] for r in rows], dtype=bool),
-            normal_H=s.n_world,
-            windows=self.task.windows(),
-            cycle_starts=self.task.cycle_starts(),
-            period=self.task.period,
-            fell=fell,
-        )
-        return trial_metrics(d)
+        """`trial_metrics` of what the sink recorded."""
+        return trial_metrics(self._sink.trial_data(self.spec, self.task, fell=fell))
 
-    def format(self, m: dict[str, Any]) -> str:
+    def task_summary(self, m: dict[str, Any]) -> dict[str, Any]:
+        """The run summary's `task` document from `result()`: SI units (forces [N], e_tan [m]);
+        a value is None when the run ended before the steady window."""
+        w = self.task.windows()[0]
+        return {
+            "job": "main",
+            "controller": self.spec.controller,
+            "region": self.region,
+            "trajectory": "figure_eight",
+            "evaluated_cycles": self.cycles - self.task.skip_cycles,
+            "window_s": [w.t0, w.t1],
+            "e_f_n": _finite_or_none(m["e_f"]),
+            "e_tan_m": _finite_or_none(m["e_tan"]),
+            "contact_ratio": _finite_or_none(m["contact_fraction"]),
+            "mean_force_n": _finite_or_none(m["mean_force"]),
+            "target_force_n": self.force,
+            "success": bool(m["success"]),
+        }
+
+    def format(self, task: dict[str, Any]) -> str:
+        """The shs-run lines of a `task_summary` document."""
+
+        def num(key: str, scale: float = 1.0, fmt: str = ".2f") -> str:
+            v = task.get(key)
+            return "-" if v is None else format(scale * v, fmt)
+
         return (
-            f"  task         bracing, {self.region}, figure-eight at {self.force:g} N, "
-            f"{self.cycles - self.task.skip_cycles} evaluated cycles\n"
-            f"  e_f          {m['e_f']:.2f} N   (paper SHS at 25 N: 3.3 N)\n"
-            f"  e_tan        {100 * m['e_tan']:.2f} cm  (paper SHS at 25 N: 3.1 cm)\n"
-            f"  contact      {100 * m['contact_fraction']:.1f} % of the steady window, "
-            f"mean force {m['mean_force']:.1f} N"
+            f"  task         {task['controller']}, {task['region']}, figure-eight at {task['target_force_n']:g} N, "
+            f"{task['evaluated_cycles']} evaluated cycles\n"
+            f"  e_f          {num('e_f_n')} N   (paper SHS at 25 N: 3.3 N)\n"
+            f"  e_tan        {num('e_tan_m', 100.0)} cm  (paper SHS at 25 N: 3.1 cm)\n"
+            f"  contact      {num('contact_ratio', 100.0, '.1f')} % of the steady window, "
+            f"mean force {num('mean_force_n', fmt='.1f')} N"
         )
+
+
+class MainJobSink(EvalSink):
+    """The main job's evaluation sink: records like `EvalSink`, contributes `summary.task`
+    (a `shs_runtime.runner.Evaluator`)."""
+
+    def __init__(self, job: MainJob, backend: SimBackend) -> None:
+        super().__init__(backend, job.task, np.asarray(backend.config.scene.task_surface.unit_normal()))
+        self.job = job
+
+    def contribute(self, summary: RunSummary) -> None:
+        summary.task = self.job.task_summary(self.job.result(fell=summary.fell))
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def save_npz(d: TrialData, path: Path) -> None:

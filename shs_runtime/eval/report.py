@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hal.errors import ConfigError
+from hal.schema import read_text
 from shs_runtime.eval import metrics as mt
 from shs_runtime.eval import stats as st
 from shs_runtime.eval.experiments import TrialData, save_npz
@@ -73,10 +76,163 @@ def write_tables(results: list[TrialData], out: Path, name: str, save_traces: bo
             save_npz(d, tr / (d.spec.key.replace("/", "_") + ".npz"))
 
 
+#: What every trial row of a result table must hold, per experiment (what the summaries read):
+#: key -> kind ("str", "bool", "finite" number, "number" (NaN: not measured), "finite list",
+#: "bool list"). Other keys (more metrics) are free-form.
+ROW_SCHEMA: dict[str, dict[str, str]] = {
+    "exp1": {
+        "controller": "str",
+        "position": "str",
+        "fell": "bool",
+        "levels": "finite list",
+        "sustained": "bool list",
+        "max_sustained_1s": "finite",
+    },
+    "exp2": {
+        "controller": "str",
+        "region": "str",
+        "force": "finite",
+        "fell": "bool",
+        "success": "bool",
+        "e_f": "number",
+        "e_tan": "number",
+        "wobble": "number",
+        "shoulder_rms_speed": "number",
+        "hold_ratio": "number",
+        "contact_fraction": "number",
+        "mean_force": "number",
+    },
+}
+ROW_SCHEMA["transfer"] = ROW_SCHEMA["exp2"]
+#: Most rows of one table, deepest nesting of its JSON.
+MAX_ROWS, MAX_TABLE_DEPTH = 10_000, 8
+
+
+_KINDS = {
+    "str": "a string",
+    "bool": "true or false",
+    "finite": "a finite number",
+    "number": "a number (NaN: not measured)",
+    "finite list": "a list of finite numbers",
+    "bool list": "a list of true/false",
+}
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _kind_ok(kind: str, v: Any) -> bool:
+    if kind == "str":
+        return isinstance(v, str) and len(v) <= 256
+    if kind == "bool":
+        return isinstance(v, bool)
+    if kind == "finite":
+        return _is_number(v) and math.isfinite(v)
+    if kind == "number":
+        return _is_number(v)
+    if kind == "finite list":
+        return isinstance(v, list) and len(v) <= 1000 and all(_is_number(x) and math.isfinite(x) for x in v)
+    if kind == "bool list":
+        return isinstance(v, list) and len(v) <= 1000 and all(isinstance(x, bool) for x in v)
+    raise ValueError(kind)
+
+
+def _json_depth(text: str) -> int:
+    """Deepest nesting of brackets outside strings (checked before the recursive decoder)."""
+    depth = deepest = 0
+    in_str = esc = False
+    for ch in text:
+        if in_str:
+            if esc:
+                esc = False
+            elif ch == "\\":
+                esc = True
+            elif ch == '"':
+                in_str = False
+        elif ch == '"':
+            in_str = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+            if deepest > MAX_TABLE_DEPTH:
+                break
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def load_table(path: Path) -> list[dict[str, Any]]:
+    """One result table (``<exp>_<controller>.json``, written by `write_tables`).
+
+    Read through `hal.schema.read_text` (a regular UTF-8 file of bounded size) and parsed
+    strictly (duplicate keys and deep nesting refused). Unlike a configuration, a table may hold
+    NaN: it records a metric that could not be measured (e.g. no contact in the window);
+    Infinity is refused. Every row must hold what the report reads (`ROW_SCHEMA`).
+
+    Raises:
+        ConfigError: unreadable or malformed table, or a row without a key the report needs
+            or with a value of the wrong kind (naming the file and the row's key, `[i].key`).
+    """
+    src = str(path)
+    text = read_text(path, what="result table")
+    if _json_depth(text) > MAX_TABLE_DEPTH:
+        raise ConfigError(f"JSON nested deeper than {MAX_TABLE_DEPTH} levels", source=src)
+
+    def constant(name: str) -> float:
+        if name != "NaN":
+            raise ConfigError("Infinity is not a valid measurement", source=src, found=name)
+        return float("nan")
+
+    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in items:
+            if k in out:
+                raise ConfigError("duplicate key in JSON", source=src, key=k)
+            out[k] = v
+        return out
+
+    try:
+        rows = json.loads(text, parse_constant=constant, object_pairs_hook=pairs)
+    except (ValueError, RecursionError) as exc:
+        raise ConfigError(f"invalid JSON: {' '.join(str(exc).split())[:200]}", source=src) from exc
+    if not isinstance(rows, list):
+        raise ConfigError("expected a list of trial rows", source=src, found=type(rows).__name__)
+    if len(rows) > MAX_ROWS:
+        raise ConfigError("too many rows", source=src, expected=f"at most {MAX_ROWS}", found=len(rows))
+    for i, r in enumerate(rows):
+        if not isinstance(r, dict):
+            raise ConfigError("expected a trial row (a mapping)", source=src, key=f"[{i}]", found=r)
+        exp = r.get("experiment")
+        if exp not in ROW_SCHEMA:
+            raise ConfigError(
+                "unknown experiment",
+                source=src,
+                key=f"[{i}].experiment",
+                expected=f"one of {sorted(ROW_SCHEMA)}",
+                found=exp,
+            )
+        for k, kind in ROW_SCHEMA[exp].items():
+            if k not in r:
+                raise ConfigError("missing key", source=src, key=f"[{i}].{k}")
+            if not _kind_ok(kind, r[k]):
+                raise ConfigError("wrong value", source=src, key=f"[{i}].{k}", expected=_KINDS[kind], found=r[k])
+        if exp == "exp1" and len(r["sustained"]) != len(r["levels"]):
+            raise ConfigError(
+                "one verdict per level",
+                source=src,
+                key=f"[{i}].sustained",
+                expected=f"{len(r['levels'])} values",
+                found=f"{len(r['sustained'])} values",
+            )
+    return rows
+
+
 def load_rows(out: Path) -> list[dict[str, Any]]:
+    """Every trial row of every result table in `out`."""
     rows: list[dict[str, Any]] = []
     for p in sorted(out.glob("exp*_*.json")) + sorted(out.glob("transfer_*.json")):
-        rows += json.loads(p.read_text())
+        rows += load_table(p)
     return rows
 
 

@@ -16,10 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
-from hal.errors import ShsError
+from calibration.surfaces import SurfaceCalibration, SurfacePlane
 from hal.robot.description import NUM_JOINTS, default_description
 from hal.robot.pinocchio_model import RobotKinematics
-from policies.bracing import BracingReference, SurfaceCalibration, add_tip_frames, place_flat
+from policies.bracing import BracingReference, add_tip_frames, place_flat
 from shs_runtime.trso.regions import TaskRegion, load_bundled_region
 
 FloatArray = NDArray[np.float64]
@@ -125,12 +125,22 @@ def trso_reference(region: TaskRegion) -> BracingReference | None:
 
     Posture: the sample nearest the region centre at the lowest force (legs, waist and the
     supporting arm are shared by all samples; the working arm is re-solved online by IK).
-    """
-    from shs_runtime.trso.support import load_bundled_configuration
 
+    Raises:
+        ConfigError: the bundled file is malformed, or solved for the other working side than
+            `region`'s (never silently replaced by the built-in design).
+    """
+    from shs_runtime.trso.support import (
+        BUNDLED_CONFIGURATIONS,
+        InvalidSupportConfigurationError,
+        load_bundled_configuration,
+    )
+
+    if region.name not in BUNDLED_CONFIGURATIONS:
+        return None
     try:
-        sc = load_bundled_configuration(region.name)
-    except ShsError:
+        sc = load_bundled_configuration(region.name, working_side=region.working_side)
+    except InvalidSupportConfigurationError:
         return None
     if not sc.valid:
         return None
@@ -229,11 +239,13 @@ def surface_calibration(region: TaskRegion, foot_midpoint: tuple[float, float]) 
     n_t = np.asarray(region.task.normal, dtype=float)
     n_s = np.asarray(region.support.normal, dtype=float)
     return SurfaceCalibration(
-        task_normal_H=n_t,
-        task_distance=float(-(n_t @ (region.task.centre - off))),
-        support_normal_H=n_s,
-        support_distance=float(-(n_s @ (region.support.centre - off))),
+        task=SurfacePlane(normal_H=_vec3(n_t), distance=float(-(n_t @ (region.task.centre - off)))),
+        support=SurfacePlane(normal_H=_vec3(n_s), distance=float(-(n_s @ (region.support.centre - off)))),
     )
+
+
+def _vec3(v: FloatArray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def bundled_region(name: str) -> TaskRegion:

@@ -11,22 +11,117 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import yaml
 from numpy.typing import NDArray
 
 from hal.errors import ConfigError, ShsError
+from hal.schema import MaxLen, Range, from_dict, load_yaml, require
 from shs_runtime.trso.support import (
     K_STAR_NAMES,
+    SUPPORT_FORMAT,
+    Angle,
     InvalidSupportConfigurationError,
+    Joints29,
+    Metres,
+    Name,
+    Side,
     SupportConfiguration,
+    Vec3,
+    Vec18,
 )
 
 FloatArray = NDArray[np.float64]
 
 GENERIC_FORMAT = "shs-trso-generic/1"
+
+#: Most `*.yaml` files `load_configurations` reads from one directory (each support
+#: configuration is ~50 kB of YAML, ~0.1 s to parse), and the most members of a Generic file.
+MAX_CONFIGURATIONS = 1000
+
+FileName = Annotated[str, MaxLen(255)]
+Distance = Annotated[float, Range(0.0, 100.0)]
+"""A d_med [m]."""
+Spread = Annotated[float, Range(0.0, 10.0, lo_open=True)]
+"""A standard deviation [m] (1 for a dimension without spread)."""
+if TYPE_CHECKING:
+    Spread18 = tuple[float, ...]
+    Xs14 = tuple[float, ...]
+else:  # fixed-length tuples, spelt out for the runtime only
+    Spread18 = tuple[(Spread,) * 18]
+    Xs14 = tuple[(Metres, Metres) + (Angle,) * 12]
+
+
+# ---------------------------------------------------------------------------------------
+# file schema
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class NormalisationFile:
+    """`normalisation`: per-dimension mean and standard deviation of the set [m]."""
+
+    mean: Vec18
+    std: Spread18
+
+
+@dataclass(frozen=True, kw_only=True)
+class MedoidConfigurationFile:
+    """`configuration`: the medoid's x_s, posture and support point."""
+
+    x_s: Xs14
+    posture: Joints29
+    support_point_H: Vec3
+
+
+@dataclass(frozen=True, kw_only=True)
+class DMedSummaryFile:
+    """`d_med_summary` (written for readers; recomputed, not trusted, on load)."""
+
+    min: Distance
+    median: Distance
+    max: Distance
+
+
+@dataclass(frozen=True, kw_only=True)
+class GenericFile:
+    """A Generic reference file (format `shs-trso-generic/1`)."""
+
+    format: Name
+    medoid: FileName
+    size: Annotated[int, Range(2, MAX_CONFIGURATIONS)]
+    k_star: Vec18
+    k_star_names: Annotated[tuple[Name, ...], MaxLen(18)] = K_STAR_NAMES
+    normalisation: NormalisationFile
+    configuration: MedoidConfigurationFile
+    d_med: Annotated[dict[FileName, Distance], MaxLen(MAX_CONFIGURATIONS)]
+    d_med_summary: DMedSummaryFile | None = None
+
+    def validate(self, source: str) -> None:
+        require(
+            self.k_star_names == K_STAR_NAMES,
+            "k* entries in another order",
+            source=source,
+            key="k_star_names",
+            expected=list(K_STAR_NAMES),
+            found=list(self.k_star_names),
+        )
+        require(
+            self.size == len(self.d_med),
+            "size differs from the number of d_med entries",
+            source=source,
+            key="size",
+            expected=len(self.d_med),
+            found=self.size,
+        )
+        require(
+            self.medoid in self.d_med,
+            "the medoid is not a member of d_med",
+            source=source,
+            key="medoid",
+            expected="one of the d_med names",
+            found=self.medoid,
+        )
 
 
 def normalise(K: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -123,14 +218,13 @@ class GenericReference:
 
     @classmethod
     def load(cls, path: str | Path) -> GenericReference:
-        """Load a Generic reference file; raises `ConfigError` naming the key."""
+        """Load a Generic reference file (a `GenericFile`, read by `hal.schema`).
+
+        Raises:
+            ConfigError: unreadable or malformed file, naming the key.
+        """
         src = str(path)
-        try:
-            data = yaml.safe_load(Path(path).read_text())
-        except OSError as exc:
-            raise ConfigError(f"cannot read file: {exc.strerror}", source=src) from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"invalid YAML: {exc}", source=src) from exc
+        data = load_yaml(path, what="Generic reference file")
         if not isinstance(data, dict) or data.get("format") != GENERIC_FORMAT:
             raise ConfigError(
                 "not a Generic reference file",
@@ -139,29 +233,17 @@ class GenericReference:
                 expected=GENERIC_FORMAT,
                 found=data.get("format") if isinstance(data, dict) else type(data).__name__,
             )
-
-        def vec(d: dict[str, Any], key: str, n: int, where: str) -> FloatArray:
-            a = np.asarray(d.get(key, []), dtype=float)
-            if a.shape != (n,) or not np.all(np.isfinite(a)):
-                raise ConfigError(
-                    "bad vector", source=src, key=f"{where}{key}", expected=f"{n} finite numbers", found=d.get(key)
-                )
-            return a
-
-        try:
-            norm, conf, dm = data["normalisation"], data["configuration"], data["d_med"]
-        except KeyError as exc:
-            raise ConfigError("missing required key", source=src, key=str(exc.args[0])) from None
+        f = from_dict(GenericFile, data, source=src)
         return cls(
-            k_star=vec(data, "k_star", 18, ""),
-            medoid=str(data.get("medoid", "")),
-            mean=vec(norm, "mean", 18, "normalisation."),
-            std=vec(norm, "std", 18, "normalisation."),
-            names=tuple(str(k) for k in dm),
-            distances=np.array([float(v) for v in dm.values()]),
-            posture=vec(conf, "posture", 29, "configuration."),
-            x_s=vec(conf, "x_s", 14, "configuration."),
-            support_point_H=vec(conf, "support_point_H", 3, "configuration."),
+            k_star=np.array(f.k_star, dtype=float),
+            medoid=f.medoid,
+            mean=np.array(f.normalisation.mean, dtype=float),
+            std=np.array(f.normalisation.std, dtype=float),
+            names=tuple(f.d_med),
+            distances=np.array(list(f.d_med.values()), dtype=float),
+            posture=np.array(f.configuration.posture, dtype=float),
+            x_s=np.array(f.configuration.x_s, dtype=float),
+            support_point_H=np.array(f.configuration.support_point_H, dtype=float),
         )
 
 
@@ -190,28 +272,48 @@ def compute_generic(configs: Sequence[SupportConfiguration], names: Sequence[str
     )
 
 
-def load_configurations(directory: str | Path) -> tuple[list[SupportConfiguration], list[str], list[str]]:
+def load_configurations(
+    directory: str | Path, *, working_side: Side | None = None
+) -> tuple[list[SupportConfiguration], list[str], list[str]]:
     """Every valid support configuration `*.yaml` in `directory` (sorted by name).
+
+    Other YAML files (region files live alongside) are passed over; unreadable, malformed and
+    failed support configurations are skipped with the reason, and so is one for another
+    working hand than `working_side` (default: the first valid configuration's), so a Generic
+    reference never mixes the two sides.
 
     Returns:
         (configurations, their file names, skipped files with the reason).
+
+    Raises:
+        ConfigError: `directory` is not a directory or holds more than `MAX_CONFIGURATIONS`
+            `*.yaml` files.
     """
     configs: list[SupportConfiguration] = []
     names: list[str] = []
     skipped: list[str] = []
     d = Path(directory)
     if not d.is_dir():
-        raise ConfigError("not a directory", source=str(directory))
-    for p in sorted(d.glob("*.yaml")):
+        raise ConfigError("not a directory", source=str(directory), expected="a directory of support configurations")
+    paths = sorted(d.glob("*.yaml"))
+    if len(paths) > MAX_CONFIGURATIONS:
+        raise ConfigError(
+            "too many files",
+            source=str(directory),
+            expected=f"at most {MAX_CONFIGURATIONS} *.yaml files",
+            found=f"{len(paths)} files",
+        )
+    for p in paths:
         try:
-            data = yaml.safe_load(p.read_text())
-        except yaml.YAMLError:
-            skipped.append(f"{p.name}: invalid YAML")
+            data = load_yaml(p, what="support configuration")
+        except ConfigError as exc:
+            skipped.append(f"{p.name}: {exc}")
             continue
-        if not isinstance(data, dict) or data.get("format") != "shs-support-configuration":
+        if not isinstance(data, dict) or data.get("format") != SUPPORT_FORMAT:
             continue  # region files and other YAML live alongside
+        side = working_side or (configs[0].working_side if configs else None)
         try:
-            configs.append(SupportConfiguration.from_dict(data, source=str(p)))
+            configs.append(SupportConfiguration.from_dict(data, source=str(p), working_side=side))
             names.append(p.name)
         except InvalidSupportConfigurationError:
             skipped.append(f"{p.name}: failed solve")

@@ -346,7 +346,7 @@ class SupportModel:
         p_s = d.oMf[self.f_sc].translation.copy()
         n_s = d.oMf[self.f_sc].rotation @ self.a_s
         J_ps = J[:3] @ D[:, :NXS]
-        J_ns = -_skew(n_s) @ J[3:] @ D[:, :NXS]
+        J_ns = -skew(n_s) @ J[3:] @ D[:, :NXS]
         return SharedKinematics(q_pin=q, D=D, p_s=p_s, J_ps=J_ps, n_s=n_s, J_ns=J_ns, foot_mid=foot_mid)
 
     def samples(
@@ -385,7 +385,7 @@ class SupportModel:
             J_w[i] = pin.getFrameJacobian(m, d, self.f_wc, _LWA)
         D = shared.D
         J_pw = J_w[:, :3] @ D
-        J_nw = -_skew_batch(n_w) @ (J_w[:, 3:] @ D)
+        J_nw = -skew_batch(n_w) @ (J_w[:, 3:] @ D)
         return SampleKinematics(com=com, J_com=J_c @ D, p_w=p_w, J_pw=J_pw, n_w=n_w, J_nw=J_nw)
 
     # -- plain FK (values only) -----------------------------------------------------------
@@ -428,11 +428,13 @@ class SupportModel:
         return np.asarray(pin.centerOfMass(self.model, self.data, q_pin, False)).copy()
 
 
-def _skew(a: FloatArray) -> FloatArray:
+def skew(a: FloatArray) -> FloatArray:
+    """Cross-product matrix [a]x of a 3-vector: skew(a) @ b == cross(a, b)."""
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
-def _skew_batch(a: FloatArray) -> FloatArray:
+def skew_batch(a: FloatArray) -> FloatArray:
+    """Cross-product matrices of (N, 3) vectors, (N, 3, 3)."""
     out = np.zeros((a.shape[0], 3, 3))
     out[:, 0, 1], out[:, 0, 2] = -a[:, 2], a[:, 1]
     out[:, 1, 0], out[:, 1, 2] = a[:, 2], -a[:, 0]

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
+from hal.errors import ConfigError
 from hal.robot.statics import solve_standing_statics
 from hal.schema import to_dict
 from shs_runtime.trso.lm import levenberg_marquardt
@@ -34,7 +35,7 @@ from shs_runtime.trso.problem import (
     TrsoProblem,
     TrsoSettings,
 )
-from shs_runtime.trso.regions import TaskRegion
+from shs_runtime.trso.regions import MAX_SAMPLES, TaskRegion
 from shs_runtime.trso.support import (
     SampleDiagnostics,
     SolverInfo,
@@ -116,8 +117,21 @@ def optimise(
     Returns:
         The result; `result.configuration.status` is "success" only if SLSQP ended normally
         and every tolerance holds.
+
+    Raises:
+        ConfigError: settings outside their declared ranges, or a region with more than
+            `MAX_SAMPLES` task samples (both also refused when read from a file).
     """
     settings = settings or TrsoSettings()
+    settings.validate("settings")
+    if region.n_samples > MAX_SAMPLES:
+        raise ConfigError(
+            f"asks for {region.n_samples} task samples, more than one solve accepts",
+            source=region.source,
+            key="samples",
+            expected=f"at most {MAX_SAMPLES} samples",
+            found=f"{region.n_samples} samples",
+        )
     cls = TrsoProblem if gradients == "analytic" else FiniteDifferenceProblem
     problem = cls(region, settings, model)
     t0 = time.perf_counter()

@@ -88,6 +88,10 @@ def plot_configuration(cfg: SupportConfiguration, path: str | Path, region_file:
         path: output PNG.
         region_file: the region file, to draw the rectangles (default: `cfg.region_file`
             when it exists).
+
+    Raises:
+        ConfigError: `region_file` was given and can not be loaded (a recorded region file
+            that no longer exists is passed over).
     """
     import matplotlib
 
@@ -98,9 +102,10 @@ def plot_configuration(cfg: SupportConfiguration, path: str | Path, region_file:
     from shs_runtime.trso.regions import TaskRegion, load_region
 
     region: TaskRegion | None = None
-    rf = Path(region_file) if region_file is not None else Path(cfg.region_file)
-    if rf.is_file():
-        region = load_region(rf)
+    if region_file is not None:
+        region = load_region(region_file)
+    elif Path(cfg.region_file).is_file():
+        region = load_region(cfg.region_file)
     model = SupportModel(working_side=cfg.working_side)
     forces = np.array([s.target_force for s in cfg.samples])
     cmap = plt.get_cmap("viridis")

@@ -25,17 +25,28 @@ form). `tests/trso/test_gradients.py` checks each one against finite differences
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.schema import require
-from shs_runtime.trso.model import NLOCAL, NQW, NXS, SupportModel
+from hal.schema import Range, check_declared, require
+from shs_runtime.trso.model import NLOCAL, NQW, NXS, SupportModel, skew, skew_batch
 from shs_runtime.trso.regions import TaskRegion
 
 FloatArray = NDArray[np.float64]
 GRAVITY = 9.81
+
+Weight = Annotated[float, Range(0.0, 1.0e8)]
+"""A cost weight (>= 0; the largest default is 1e5)."""
+Margin = Annotated[float, Range(0.0, 0.2, hi_open=True)]
+"""A safety margin [m] or [rad]."""
+Pitch = Annotated[float, Range(-1.6, 1.6)]
+"""A body pitch angle (ankle, pelvis) [rad]."""
+UnitComponent = Annotated[float, Range(-1.0, 1.0)]
+"""A component of a direction (normalised on use; must not be the zero vector)."""
+Iterations = Annotated[int, Range(0, 10_000)]
+"""An iteration limit (sets the work of a solve)."""
 _FN = NLOCAL - 1  # local index of f_s,n
 
 #: Objective terms, in the order they are reported.
@@ -59,76 +70,57 @@ TERM_NAMES: tuple[str, ...] = (
 class TrsoWeights:
     """Cost weights (see docs/trso.md for how the defaults were chosen)."""
 
-    support_position: float = 1.0e5
+    support_position: Weight = 1.0e5
     """J_s: supporting-hand contact point off the support plane or outside the admissible
     rectangle (shrunk by `support_margin`) [1/m^2]."""
-    support_orientation: float = 300.0
+    support_orientation: Weight = 300.0
     """J_s: ||R_s a + n_S||^2 (about the squared palm-normal angle) [-]."""
-    feet: float = 1.0
+    feet: Weight = 1.0
     """J_s: ||b - b_nominal||^2 [1/m^2]."""
-    body: float = 0.1
+    body: Weight = 0.1
     """J_s: (q_ankle, q_pelvis, q_waist) from their nominal values [1/rad^2]."""
-    support_arm: float = 0.05
+    support_arm: Weight = 0.05
     """J_s: supporting-arm joints from the nominal arm posture [1/rad^2]."""
-    work_position: float = 1.0e4
+    work_position: Weight = 1.0e4
     """J_w,i: ||p_w,i - p*_w,i||^2 [1/m^2] (1 cm error costs 1)."""
-    work_orientation: float = 30.0
+    work_orientation: Weight = 30.0
     """J_w,i: ||R_w,i a + n*_w,i||^2 [-] (10 deg costs ~0.9)."""
-    wrench: float = 1.0
+    wrench: Weight = 1.0
     """lambda_e."""
-    wrench_matrix: tuple[float, float, float, float, float, float] = (0.01, 0.01, 0.0, 0.05, 0.05, 0.05)
+    wrench_matrix: tuple[Weight, Weight, Weight, Weight, Weight, Weight] = (0.01, 0.01, 0.0, 0.05, 0.05, 0.05)
     """Diagonal of W_e for (F_x, F_y, F_z, tau_x, tau_y, tau_z) [1/N, 1/Nm]. F_z has zero
     weight: the floor supplies the normal reaction. The moment entries also weight the
     tangential least squares."""
-    friction: float = 10.0
+    friction: Weight = 10.0
     """lambda_phi."""
-    support_friction_share: float = 0.1
+    support_friction_share: Weight = 0.1
     """Weight of the supporting-hand friction utilisation (||f_t|| / mu_s f_n)^2 inside phi_i,
     relative to the ground-friction excess ((|F_xy| - mu_g N)_+ / m g)^2."""
-    zmp: float = 1.0e4
+    zmp: Weight = 1.0e4
     """lambda_z: ZMP excursion outside the foot rectangle shrunk by `zmp_margin` [1/m^2]."""
-    joint: float = 0.01
+    joint: Weight = 0.01
     """lambda_q: working-arm joints from the nominal arm posture [1/rad^2]."""
-
-    def check(self, source: str, prefix: str) -> None:
-        for name in (*TERM_NAMES[:7], "wrench", "friction", "support_friction_share", "zmp", "joint"):
-            v = getattr(self, name)
-            require(
-                bool(np.isfinite(v)) and v >= 0,
-                "weights must be finite and >= 0",
-                source=source,
-                key=f"{prefix}{name}",
-                expected=">= 0",
-                found=v,
-            )
-        require(
-            all(np.isfinite(w) and w >= 0 for w in self.wrench_matrix),
-            "weights must be >= 0",
-            source=source,
-            key=f"{prefix}wrench_matrix",
-            found=list(self.wrench_matrix),
-        )
 
 
 @dataclass(frozen=True, kw_only=True)
 class Tolerances:
     """What a valid support configuration must satisfy (checked after the solve)."""
 
-    work_position: float = 0.01
+    work_position: Annotated[float, Range(0.0, 1.0)] = 0.01
     """Max working-hand contact-point error per sample [m]."""
-    work_angle_deg: float = 10.0
+    work_angle_deg: Annotated[float, Range(0.0, 180.0)] = 10.0
     """Max angle between the working palm normal and -n_task [deg]."""
-    support_plane: float = 0.01
+    support_plane: Annotated[float, Range(0.0, 1.0)] = 0.01
     """Max distance of the supporting-hand contact point from the support plane [m]."""
-    support_angle_deg: float = 10.0
+    support_angle_deg: Annotated[float, Range(0.0, 180.0)] = 10.0
     """Max angle between the supporting palm normal and -n_S [deg]."""
-    zmp_margin: float = 0.0
+    zmp_margin: Annotated[float, Range(-0.5, 0.5)] = 0.0
     """Min ZMP distance inside the foot rectangle [m]."""
-    ground_friction: float = 1.0
+    ground_friction: Annotated[float, Range(0.0, 100.0)] = 1.0
     """Max ground friction utilisation |F_xy| / (mu_g N)."""
-    min_ground_normal: float = 0.2
+    min_ground_normal: Annotated[float, Range(0.0, 1.0)] = 0.2
     """Min ground normal force as a fraction of m g (the feet must stay loaded)."""
-    torque_utilisation: float = 1.0
+    torque_utilisation: Annotated[float, Range(0.0, 100.0)] = 1.0
     """Max quasi-static joint torque as a fraction of the effort limit (not an objective
     term: checked on the solution with `hal.robot.statics`)."""
 
@@ -137,46 +129,48 @@ class Tolerances:
 class TrsoSettings:
     """Everything about the optimiser that is not the region."""
 
-    palm_axis: tuple[float, float, float] | None = None
+    palm_axis: tuple[UnitComponent, UnitComponent, UnitComponent] | None = None
     """Palm-normal axis of the right hand in its hand frame (the left hand uses the mirror
     image): the direction the hand pushes, aligned with -n by the orientation terms. None:
     from the wrist-yaw joint through the far cap of the hand capsule (`model.push_axis`,
     ~(0.991, +0.132, 0) for the right hand: end-on, through the wrist)."""
-    knee_angle: float | None = None
-    """Fixed knee bend [rad]; None: the `knees_bent_stand` keyframe (0.669)."""
+    knee_angle: Annotated[float, Range(0.0, 2.8)] | None = None
+    """Fixed knee bend [rad] (the G1 knee joint range is -0.087..2.88); None: the
+    `knees_bent_stand` keyframe (0.669)."""
     weights: TrsoWeights = field(default_factory=TrsoWeights)
-    zmp_margin: float = 0.02
+    zmp_margin: Margin = 0.02
     """The ZMP penalty acts outside the foot rectangle shrunk by this [m]."""
-    support_margin: float = 0.02
+    support_margin: Margin = 0.02
     """The supporting-hand penalty acts outside the admissible rectangle shrunk by this [m]."""
-    joint_limit_margin: float = 0.05
+    joint_limit_margin: Margin = 0.05
     """Box bounds keep every joint this far inside its limits [rad]."""
-    q_pelvis_bounds: tuple[float, float] = (-0.3, 0.9)
+    q_pelvis_bounds: tuple[Pitch, Pitch] = (-0.3, 0.9)
     """Box bounds on the pelvis pitch [rad]."""
-    support_force_max: float = 200.0
+    support_force_max: Annotated[float, Range(0.0, 1000.0, lo_open=True)] = 200.0
     """Upper bound on f_s,n [N] (lower bound 0)."""
-    nominal_ankle: float = -0.363
+    nominal_ankle: Pitch = -0.363
     """Regularisation target of q_ankle [rad] (keyframe value)."""
-    nominal_pelvis: float = 0.2
+    nominal_pelvis: Pitch = 0.2
     """Regularisation target of q_pelvis [rad] (a slight forward lean)."""
-    force_scale: float = 100.0
+    force_scale: Annotated[float, Range(0.0, 1.0e4, lo_open=True)] = 100.0
     """f_s,n is optimised in units of this [N] so all variables have similar scale."""
     warm_start: Literal["lm", "none"] = "lm"
     """Start SLSQP from a bounded Levenberg-Marquardt solve of the same objective ("lm"), or
     from the nominal posture ("none": the paper's plain SLSQP, ~10x slower)."""
-    lm_max_iter: int = 200
+    lm_max_iter: Iterations = 200
     """Iteration limit of the warm start."""
-    lm_rtol: float = 1e-7
+    lm_rtol: Annotated[float, Range(0.0, 1.0, hi_open=True)] = 1e-7
     """The warm start stops when a step lowers the objective by less than this fraction."""
-    maxiter: int = 300
+    maxiter: Annotated[int, Range(1, 10_000)] = 300
     """SLSQP iteration limit."""
-    ftol: float = 1e-4
+    ftol: Annotated[float, Range(0.0, 1.0, lo_open=True, hi_open=True)] = 1e-4
     """SLSQP precision goal on the objective (absolute; 1 is the cost of a 1 cm working-hand
     error at one sample)."""
     tolerances: Tolerances = field(default_factory=Tolerances)
 
     def validate(self, source: str) -> None:
-        """Range checks with dotted keys."""
+        """The declared ranges (also for settings built in code) and the checks across fields."""
+        check_declared(self, source)
         if self.palm_axis is not None:
             require(
                 float(np.linalg.norm(self.palm_axis)) > 1e-6,
@@ -185,23 +179,8 @@ class TrsoSettings:
                 key="palm_axis",
                 found=list(self.palm_axis),
             )
-        self.weights.check(source, "weights.")
-        for key in ("zmp_margin", "support_margin", "joint_limit_margin"):
-            v = getattr(self, key)
-            require(0 <= v < 0.2, "margin out of range", source=source, key=key, expected="0 <= margin < 0.2", found=v)
         lo, hi = self.q_pelvis_bounds
         require(lo < hi, "lower bound must be below upper bound", source=source, key="q_pelvis_bounds", found=[lo, hi])
-        require(
-            self.support_force_max > 0,
-            "must be > 0",
-            source=source,
-            key="support_force_max",
-            found=self.support_force_max,
-        )
-        require(self.force_scale > 0, "must be > 0", source=source, key="force_scale", found=self.force_scale)
-        require(self.maxiter >= 1, "must be >= 1", source=source, key="maxiter", found=self.maxiter)
-        require(self.lm_max_iter >= 0, "must be >= 0", source=source, key="lm_max_iter", found=self.lm_max_iter)
-        require(0 < self.ftol < 1, "must be in (0, 1)", source=source, key="ftol", found=self.ftol)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -472,7 +451,7 @@ class TrsoProblem:
         fsn = f_n[:, None] * nS
         fw = self.f_w
         tau0 = np.cross(sk.com - p0, self.f_g) + np.cross(sk.p_w - p0, fw) + np.cross(r, fsn)
-        A = wt[:, None] * (_skew(r) @ T)  # (3, 2): weighted moment of a unit tangential force
+        A = wt[:, None] * (skew(r) @ T)  # (3, 2): weighted moment of a unit tangential force
         Minv = np.linalg.inv(A.T @ A)
         wtau0 = wt * tau0
         a_star = -(wtau0 @ A) @ Minv  # least-squares tangential force coordinates (N, 2)
@@ -517,14 +496,14 @@ class TrsoProblem:
             e_fn = np.zeros(L)
             e_fn[_FN] = 1.0
             dtau0 = (
-                -_skew(self.f_g) @ (J_c - J_p0)
-                - _skew_batch(fw) @ (J_pw - J_p0)
-                - _skew_batch(fsn) @ J_r
+                -skew(self.f_g) @ (J_c - J_p0)
+                - skew_batch(fw) @ (J_pw - J_p0)
+                - skew_batch(fsn) @ J_r
                 + np.cross(r, nS)[None, :, None] * e_fn[None, None, :]
             )
             rho = wtau0 + a_star @ A.T  # W tau at the least-squares solution
             K1 = np.stack([np.cross(T[:, j], wt * rho) for j in range(2)], axis=1)  # (N, 2, 3)
-            K2 = (A.T * wt) @ _skew_batch(a_star @ T.T)  # (N, 2, 3)
+            K2 = (A.T * wt) @ skew_batch(a_star @ T.T)  # (N, 2, 3)
             da_star = -Minv @ ((K1 - K2) @ J_r + (A.T * wt) @ dtau0)  # (N, 2, L)
             da = da_star.copy()
             if np.any(clip):
@@ -536,7 +515,7 @@ class TrsoProblem:
                 )
             df_t = T[None] @ da
             dF = nS[None, :, None] * e_fn[None, None, :] + df_t
-            dtau = dtau0 + _skew(r)[None] @ df_t - _skew_batch(f_t) @ J_r
+            dtau = dtau0 + skew(r)[None] @ df_t - skew_batch(f_t) @ J_r
             J_i[:, SI["wrench"]] = sqe * self.we[None, :, None] * np.concatenate([dF, dtau], axis=1)
             dzx = dtau[:, 1] / Nz_safe[:, None] + (tau[:, 1] / Nz_safe**2)[:, None] * dF[:, 2]
             dzy = -dtau[:, 0] / Nz_safe[:, None] - (tau[:, 0] / Nz_safe**2)[:, None] * dF[:, 2]
@@ -584,16 +563,4 @@ class TrsoProblem:
 def _pad(J: FloatArray, L: int) -> FloatArray:
     out = np.zeros((*J.shape[:-1], L))
     out[..., : J.shape[-1]] = J
-    return out
-
-
-def _skew(a: FloatArray) -> FloatArray:
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
-def _skew_batch(a: FloatArray) -> FloatArray:
-    out = np.zeros((a.shape[0], 3, 3))
-    out[:, 0, 1], out[:, 0, 2] = -a[:, 2], a[:, 1]
-    out[:, 1, 0], out[:, 1, 2] = a[:, 2], -a[:, 0]
-    out[:, 2, 0], out[:, 2, 1] = -a[:, 1], a[:, 0]
     return out

@@ -11,9 +11,11 @@ A region file describes one manipulation task for TRSO:
 - the foot support rectangle (the support polygon of both flat feet, in the foot-midpoint
   frame) and the bounds on where the foot midpoint may be placed.
 
-`load_region` validates the file (unknown or missing keys, shapes, ranges, geometry: the
-rectangle centre on its plane, axes in the plane) and raises `ConfigError` naming the file and
-the key. `TaskRegion` is the resolved geometry in numpy form that the optimiser uses.
+`load_region` reads the file through the schema layer (`hal.schema`: a regular UTF-8 file of at
+most `MAX_REGION_BYTES`, strict YAML) and validates it (unknown or missing keys, shapes, the
+declared range of every number, the number of task samples, geometry: the rectangle centre on
+its plane, axes in the plane); every refusal is a `ConfigError` naming the file and the key.
+`TaskRegion` is the resolved geometry in numpy form that the optimiser uses.
 
 World frame: x forward (towards the surfaces), y left, z up; the same as `hal.sim.scene`.
 """
@@ -25,17 +27,45 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from hal.errors import ConfigError, UnknownNameError
-from hal.schema import from_dict, require, to_dict
+from hal.errors import UnknownNameError
+from hal.schema import MaxLen, Range, check_declared, from_dict, parse_yaml, read_text, require, to_dict
 
 FloatArray = NDArray[np.float64]
-Vec3 = tuple[float, float, float]
+
+#: Most task samples one region may ask for (grid positions x force levels). The solve is dense
+#: in 14 + 8 N variables (SLSQP's least-squares subproblem grows with its cube): the bundled 30
+#: samples take ~1 s, 100 stay within minutes; the grid (<= 20 x 20) and force-level (<= 100)
+#: ranges alone would allow 401 x 100 = 40 100 samples, a solve that never ends.
+MAX_SAMPLES = 100
+#: Largest target force of a force level [N] (the G1 arm pushes well below this).
+MAX_FORCE_N = 1000.0
+#: Largest region file read [bytes] (the bundled ones are ~1.2 kB).
+MAX_REGION_BYTES = 1 << 16
+
+Metres = Annotated[float, Range(-10.0, 10.0)]
+"""A point of the scene, world frame [m]."""
+Direction = Annotated[float, Range(-10.0, 10.0)]
+"""A component of a direction (normalised on load; must not be the zero vector)."""
+Length = Annotated[float, Range(0.0, 10.0, lo_open=True)]
+"""A positive extent [m]."""
+FootEdge = Annotated[float, Range(-1.0, 1.0)]
+"""An edge of the foot support rectangle, relative to the foot midpoint [m]."""
+FootPosition = Annotated[float, Range(-2.0, 2.0)]
+"""A foot-midpoint coordinate, world frame [m]."""
+Friction = Annotated[float, Range(0.0, 3.0, lo_open=True)]
+"""A Coulomb friction coefficient."""
+Force = Annotated[float, Range(0.0, MAX_FORCE_N)]
+"""A pushing force magnitude [N]."""
+GridCount = Annotated[int, Range(1, 20)]
+"""Grid positions along one rectangle axis."""
+Vec3 = tuple[Metres, Metres, Metres]
+Dir3 = tuple[Direction, Direction, Direction]
 
 #: The only region file format this module reads and writes.
 REGION_FORMAT = "shs-trso-region/1"
@@ -56,26 +86,19 @@ class PlaneConfig:
 
     point: Vec3
     """Any point on the surface, world frame [m]."""
-    normal: Vec3
+    normal: Dir3
     """Outward normal (out of the surface, towards the robot); normalised on load."""
 
     def check(self, source: str, prefix: str) -> None:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
         n = float(np.linalg.norm(self.normal))
         require(
-            np.isfinite(n) and n > 1e-6,
+            n > 1e-6,
             "normal must be a non-zero vector",
             source=source,
             key=f"{prefix}normal",
             expected="a non-zero 3-vector",
             found=list(self.normal),
-        )
-        require(
-            all(np.isfinite(self.point)),
-            "point must be finite",
-            source=source,
-            key=f"{prefix}point",
-            found=list(self.point),
         )
 
 
@@ -85,46 +108,27 @@ class RectangleConfig:
 
     centre: Vec3
     """Centre, world frame [m]; must lie on the plane."""
-    size: tuple[float, float]
+    size: tuple[Length, Length]
     """Extent along (u_axis, v_axis) [m]."""
-    u_axis: Vec3 | None = None
+    u_axis: Dir3 | None = None
     """First in-plane axis (unit vector, normalised on load). Default: horizontal, z x n
     (for a wall facing the robot, n = -x, this is -y: to the robot's right); the second axis
     is v = n x u (up, for a vertical wall)."""
-
-    def check(self, source: str, prefix: str) -> None:
-        """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
-        require(
-            all(s > 0 and np.isfinite(s) for s in self.size),
-            "sizes must be positive",
-            source=source,
-            key=f"{prefix}size",
-            expected="two positive lengths [m]",
-            found=list(self.size),
-        )
 
 
 @dataclass(frozen=True, kw_only=True)
 class ForceLevels:
     """Target normal-force levels of the working hand, evenly spaced."""
 
-    min: float = 0.0
-    """Lowest target force [N]."""
-    max: float = 75.0
+    min: Force = 0.0
+    """Lowest target force [N] (forces are pushing magnitudes, >= 0)."""
+    max: Force = 75.0
     """Highest target force [N]."""
-    count: int = 6
+    count: Annotated[int, Range(1, 100)] = 6
     """Number of levels (1 gives `min` only)."""
 
     def check(self, source: str, prefix: str) -> None:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
-        require(
-            self.min >= 0,
-            "forces are pushing magnitudes, must be >= 0",
-            source=source,
-            key=f"{prefix}min",
-            expected=">= 0 N",
-            found=self.min,
-        )
         require(
             self.max >= self.min,
             "max must be >= min",
@@ -133,36 +137,44 @@ class ForceLevels:
             expected=f">= {self.min}",
             found=self.max,
         )
-        require(
-            1 <= self.count <= 100,
-            "count out of range",
-            source=source,
-            key=f"{prefix}count",
-            expected="1..100",
-            found=self.count,
-        )
 
 
 @dataclass(frozen=True, kw_only=True)
 class SampleConfig:
     """Task samples: every grid position combined with every force level."""
 
-    grid: tuple[int, int] = (2, 2)
+    grid: tuple[GridCount, GridCount] = (2, 2)
     """Positions along (u, v); 2 x 2 are the four corners, 1 is the centre line."""
     include_centre: bool = True
     """Add the rectangle centre when the grid does not contain it."""
     forces: ForceLevels = field(default_factory=ForceLevels)
 
+    @property
+    def n_positions(self) -> int:
+        """Target positions: the grid, plus the centre when asked for and not on the grid (the
+        grid holds the centre when both counts are odd)."""
+        nu, nv = self.grid
+        centre_on_grid = nu % 2 == 1 and nv % 2 == 1
+        return nu * nv + (1 if self.include_centre and not centre_on_grid else 0)
+
+    @property
+    def n_samples(self) -> int:
+        """Task samples: every position with every force level."""
+        return self.n_positions * self.forces.count
+
     def check(self, source: str, prefix: str) -> None:
         """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
         self.forces.check(source, f"{prefix}forces.")
+        nu, nv = self.grid
+        centre = " + centre" if self.n_positions > nu * nv else ""
         require(
-            all(1 <= g <= 20 for g in self.grid),
-            "grid counts out of range",
+            self.n_samples <= MAX_SAMPLES,
+            f"asks for {self.n_samples} task samples (grid {nu} x {nv}{centre} = {self.n_positions} "
+            f"positions x forces.count {self.forces.count}), more than one solve accepts",
             source=source,
-            key=f"{prefix}grid",
-            expected="two integers in 1..20",
-            found=list(self.grid),
+            key=prefix.rstrip("."),
+            expected=f"at most {MAX_SAMPLES} samples",
+            found=f"{self.n_samples} samples",
         )
 
 
@@ -170,40 +182,27 @@ class SampleConfig:
 class FrictionConfig:
     """Coulomb friction coefficients."""
 
-    ground: float = 0.8
+    ground: Friction = 0.8
     """Feet on the floor."""
-    support_hand: float = 0.5
+    support_hand: Friction = 0.5
     """Supporting hand on the support surface."""
-
-    def check(self, source: str, prefix: str) -> None:
-        """Raise `ConfigError` on a bad value; keys are reported under `prefix`."""
-        for key in ("ground", "support_hand"):
-            v = getattr(self, key)
-            require(
-                0 < v <= 3,
-                "friction coefficient out of range",
-                source=source,
-                key=f"{prefix}{key}",
-                expected="0 < mu <= 3",
-                found=v,
-            )
 
 
 @dataclass(frozen=True, kw_only=True)
 class FeetConfig:
     """Where the feet may stand and the support polygon they make."""
 
-    rectangle_x: tuple[float, float] = (-0.09, 0.09)
+    rectangle_x: tuple[FootEdge, FootEdge] = (-0.09, 0.09)
     """Support polygon of both flat feet along x, relative to the foot midpoint [m]
     (G1 soles: -0.094..0.093 about the sole site)."""
-    rectangle_y: tuple[float, float] = (-0.145, 0.145)
+    rectangle_y: tuple[FootEdge, FootEdge] = (-0.145, 0.145)
     """Support polygon along y relative to the foot midpoint [m] (outer sole edges at the
     fixed stance width: soles at +-0.1185 m, edge capsules reach +-0.028 m beyond)."""
-    nominal_position: tuple[float, float] = (0.0, 0.0)
+    nominal_position: tuple[FootPosition, FootPosition] = (0.0, 0.0)
     """Preferred foot-midpoint position (b_x, b_y), world frame [m] (regularisation target)."""
-    position_bounds_x: tuple[float, float] = (-0.45, 0.25)
+    position_bounds_x: tuple[FootPosition, FootPosition] = (-0.45, 0.25)
     """Box bounds on b_x [m]."""
-    position_bounds_y: tuple[float, float] = (-0.30, 0.30)
+    position_bounds_y: tuple[FootPosition, FootPosition] = (-0.30, 0.30)
     """Box bounds on b_y [m]."""
 
     def check(self, source: str, prefix: str) -> None:
@@ -245,11 +244,11 @@ class FeetConfig:
 class RegionFile:
     """The region YAML file, as written."""
 
-    format: str = REGION_FORMAT
+    format: Annotated[str, MaxLen(64)] = REGION_FORMAT
     """File format tag."""
-    name: str
+    name: Annotated[str, MaxLen(64)]
     """Short name (e.g. "T1")."""
-    description: str = ""
+    description: Annotated[str, MaxLen(1024)] = ""
     working_side: Literal["left", "right"] = "right"
     """The hand that does the task; the other one braces."""
     task_surface: PlaneConfig
@@ -261,7 +260,9 @@ class RegionFile:
     feet: FeetConfig = field(default_factory=FeetConfig)
 
     def validate(self, source: str) -> None:
-        """Check every value and the geometry; errors name the dotted key."""
+        """Check every value (the declared ranges too, for a region built in code) and the
+        geometry; errors name the dotted key."""
+        check_declared(self, source)
         require(
             self.format == REGION_FORMAT,
             "unsupported region file format",
@@ -273,10 +274,7 @@ class RegionFile:
         require(bool(self.name.strip()), "name must not be empty", source=source, key="name")
         self.task_surface.check(source, "task_surface.")
         self.support_surface.check(source, "support_surface.")
-        self.task_region.check(source, "task_region.")
-        self.support_region.check(source, "support_region.")
         self.samples.check(source, "samples.")
-        self.friction.check(source, "friction.")
         self.feet.check(source, "feet.")
         for plane_key, rect_key in (("task_surface", "task_region"), ("support_surface", "support_region")):
             plane: PlaneConfig = getattr(self, plane_key)
@@ -481,21 +479,20 @@ def region_from_dict(data: Any, source: str = "<dict>", sha256: str | None = Non
 
 
 def load_region(path: str | Path) -> TaskRegion:
-    """Load and validate a region YAML file.
+    """Load and validate a region YAML file (through `hal.schema`, see the module docstring).
+
+    `TaskRegion.sha256` is the sha256 of the file's bytes: strict UTF-8 decoding is lossless,
+    so the re-encoded text is exactly those bytes.
 
     Raises:
-        ConfigError: unreadable or malformed file, unknown/missing key, bad value (named).
+        ConfigError: unreadable, not a regular file, too large, not UTF-8, malformed YAML
+            (aliases, merge keys, duplicate keys, too deep), unknown/missing key, a value out of
+            its range, too many task samples (named).
     """
     src = str(path)
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"cannot read region file: {exc.strerror}", source=src) from exc
-    try:
-        data = yaml.safe_load(raw)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"invalid YAML: {exc}", source=src) from exc
-    return region_from_dict(data, source=src, sha256=hashlib.sha256(raw).hexdigest())
+    text = read_text(path, what="region file", max_bytes=MAX_REGION_BYTES)
+    data = parse_yaml(text, src)
+    return region_from_dict(data, source=src, sha256=hashlib.sha256(text.encode("utf-8")).hexdigest())
 
 
 def region_yaml(spec: RegionFile) -> str:

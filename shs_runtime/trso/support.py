@@ -13,22 +13,33 @@ One YAML file per solved region (format `shs-support-configuration`, version 1):
 
 A failed solve is written with `status: failed` and `valid: false`, and `load` refuses it
 unless `allow_invalid=True`, so a failure can never be used as a success by accident.
+
+Reading goes through the schema layer: `SupportConfigurationFile` (and the `*File` classes it
+nests) is the file, parsed by `hal.schema.from_dict`: unknown keys refused, every number
+finite and inside the range its field declares, vectors of fixed length, `working_side` a
+choice. `SupportConfiguration.from_dict` / `load` build the numpy form from it and, given the
+run's `working_side=`, refuse a configuration solved for the other hand.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import yaml
 from numpy.typing import NDArray
 
 from hal.errors import ConfigError, ShsError, UnknownNameError
+from hal.robot.description import default_description
+from hal.schema import MaxLen, Range, from_dict, load_yaml, require
+from shs_runtime.trso.regions import MAX_FORCE_N, MAX_SAMPLES
 
 FloatArray = NDArray[np.float64]
+Side = Literal["left", "right"]
 
 SUPPORT_FORMAT = "shs-support-configuration"
 SUPPORT_VERSION = 1
@@ -59,19 +70,62 @@ X_S_NAMES: tuple[str, ...] = (
 )
 
 
+NUM_JOINTS = 29
+"""Joints of every `posture` (the G1 29-DoF, Unitree motor order)."""
+
+# -- the declared ranges of the file's numbers ---------------------------------------------
+# Diagnostics are recorded for failed solves too (and `show` reads those), so their ranges
+# cover what a diverged solve can produce: the ZMP divides by a ground normal force floored at
+# 1e-3 m g, the ground friction utilisation by a floor of 1e-9.
+_UNIT_SLACK = 1e-9
+Metres = Annotated[float, Range(-10.0, 10.0)]
+"""A point of the scene or of the robot, world frame or {H} [m]."""
+Unit = Annotated[float, Range(-1.0 - _UNIT_SLACK, 1.0 + _UNIT_SLACK)]
+"""A component of a unit vector or unit quaternion."""
+Angle = Annotated[float, Range(-math.tau, math.tau)]
+"""A joint or body angle [rad]."""
+Force = Annotated[float, Range(0.0, MAX_FORCE_N)]
+"""A pushing force magnitude [N]."""
+WrenchComponent = Annotated[float, Range(-1.0e5, 1.0e5)]
+"""A force [N] or moment [Nm] component."""
+Offset = Annotated[float, Range(-1.0, 1.0)]
+"""A point in a hand frame [m]."""
+DiagnosticLength = Annotated[float, Range(-1.0e6, 1.0e6)]
+"""A diagnostic position or distance [m] (kilometres only in a diverged solve: a moment of
+~1.5 kNm over the 0.34 N floor of the ground normal force puts the ZMP ~4 km away)."""
+Degrees = Annotated[float, Range(0.0, 180.0)]
+"""An angle between two directions [deg]."""
+Utilisation = Annotated[float, Range(0.0, 1.0e15)]
+"""A utilisation ratio (<= 1 when satisfied)."""
+Count = Annotated[int, Range(0, 100_000_000)]
+"""An iteration or evaluation count."""
+SampleIndex = Annotated[int, Range(0, MAX_SAMPLES - 1)]
+Name = Annotated[str, MaxLen(64)]
+Vec3 = tuple[Metres, Metres, Metres]
+UnitVec3 = tuple[Unit, Unit, Unit]
+if TYPE_CHECKING:
+    Vec18 = tuple[float, ...]
+    Joints7 = tuple[float, ...]
+    Joints29 = tuple[float, ...]
+else:  # fixed-length tuples the schema checks item by item (spelt out for the runtime only)
+    Vec18 = tuple[(Metres,) * 18]
+    Joints7 = tuple[(Angle,) * 7]
+    Joints29 = tuple[(Angle,) * NUM_JOINTS]
+
+
 class InvalidSupportConfigurationError(ShsError):
     """A support configuration that failed validation was loaded without `allow_invalid`."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class Violation:
-    """One violated requirement of a solve."""
+    """One violated requirement of a solve (also its form in the file)."""
 
-    term: str
+    term: Name
     """What is violated (e.g. "work_position", "zmp", "solver")."""
-    samples: tuple[int, ...]
+    samples: Annotated[tuple[SampleIndex, ...], MaxLen(MAX_SAMPLES)] = ()
     """Offending sample indices (empty for shared terms)."""
-    message: str
+    message: Annotated[str, MaxLen(1024)] = ""
     """Human-readable detail with the worst value and the tolerance."""
 
 
@@ -148,25 +202,213 @@ class SupportHandDiagnostics:
 
 @dataclass(frozen=True, kw_only=True)
 class SolverInfo:
-    """How the solve went."""
+    """How the solve went (also its form in the file)."""
 
     status: Literal["success", "failed"]
-    message: str
+    message: Annotated[str, MaxLen(1024)]
     """SLSQP's exit message."""
-    exit_mode: int
+    exit_mode: Annotated[int, Range(-100, 100)]
     """SLSQP exit mode (0: converged; 8: line-search limit at a stationary point; 9: iteration limit)."""
-    iterations: int
+    iterations: Count
     """SLSQP iterations."""
-    warm_start_iterations: int
+    warm_start_iterations: Count
     """Levenberg-Marquardt warm-start iterations (0 without warm start)."""
-    evaluations: int
+    evaluations: Count
     """Objective/gradient evaluations over both stages."""
-    time_s: float
+    time_s: Annotated[float, Range(0.0, 1.0e7)]
     """Wall time of the whole solve [s]."""
-    objective: float
-    terms: dict[str, float]
+    objective: Annotated[float, Range(0.0, 1.0e30)]
+    """Objective value (a sum of squares)."""
+    terms: Annotated[dict[Name, Annotated[float, Range(0.0, 1.0e30)]], MaxLen(64)]
     """Value of every objective term."""
     gradients: Literal["analytic", "finite-difference"] = "analytic"
+
+
+# ---------------------------------------------------------------------------------------
+# file schema (what `hal.schema.from_dict` reads; `SupportConfiguration` is built from it)
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class SupportHeader:
+    """The keys read before the rest: a failed solve is refused before its body is parsed."""
+
+    format: Name
+    version: Annotated[int, Range(0, 1000)]
+    status: Literal["success", "failed"]
+    valid: bool
+    violations: Annotated[tuple[Violation, ...], MaxLen(64)]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RegionRefFile:
+    """`region`: the region the configuration was solved for."""
+
+    name: Name
+    file: Annotated[str, MaxLen(1024)]
+    sha256: Annotated[str, MaxLen(64)]
+
+
+@dataclass(frozen=True, kw_only=True)
+class XsFile:
+    """`x_s`, named (the order of `X_S_NAMES`)."""
+
+    b_x: Metres
+    b_y: Metres
+    q_ankle: Angle
+    q_pelvis: Angle
+    q_waist_yaw: Angle
+    q_waist_roll: Angle
+    q_waist_pitch: Angle
+    q_support_0: Angle
+    q_support_1: Angle
+    q_support_2: Angle
+    q_support_3: Angle
+    q_support_4: Angle
+    q_support_5: Angle
+    q_support_6: Angle
+
+
+@dataclass(frozen=True, kw_only=True)
+class BaseFile:
+    """`base`: the pelvis pose."""
+
+    position: Vec3
+    quat_wxyz: tuple[Unit, Unit, Unit, Unit]
+
+    def validate(self, source: str) -> None:
+        n = math.sqrt(sum(v * v for v in self.quat_wxyz))
+        require(
+            abs(n - 1.0) <= 1e-6,
+            "must be a unit quaternion",
+            source=source,
+            key="quat_wxyz",
+            expected="|q| = 1",
+            found=list(self.quat_wxyz),
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class HandFile:
+    """`hand`: the palm axis and contact point of both hands (mirrored in y)."""
+
+    palm_axis: UnitVec3
+    contact_offset: tuple[Offset, Offset, Offset]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SupportHandFile:
+    """`support_hand`: see `SupportHandDiagnostics`."""
+
+    contact_point: Vec3
+    palm_position: Vec3
+    plane_distance: DiagnosticLength
+    region_margin: DiagnosticLength
+    angle_error_deg: Degrees
+
+
+@dataclass(frozen=True, kw_only=True)
+class DiagnosticsFile:
+    """`samples[i].diagnostics`: see `SampleDiagnostics`."""
+
+    hand_position_error: Annotated[float, Range(0.0, 1.0e4)]
+    hand_angle_error_deg: Degrees
+    zmp: tuple[DiagnosticLength, DiagnosticLength]
+    zmp_margin: DiagnosticLength
+    residual_wrench: tuple[
+        WrenchComponent, WrenchComponent, WrenchComponent, WrenchComponent, WrenchComponent, WrenchComponent
+    ]
+    ground_normal_force: WrenchComponent
+    friction_ground: Utilisation
+    friction_support: Utilisation
+    support_force: tuple[WrenchComponent, WrenchComponent, WrenchComponent]
+    com: Vec3
+    torque_utilisation: Utilisation
+    torque_joint: Name
+
+
+@dataclass(frozen=True, kw_only=True)
+class SampleFile:
+    """`samples[i]`: see `SupportSample`."""
+
+    index: SampleIndex
+    target_position: Vec3
+    target_normal: UnitVec3
+    target_force: Force
+    q_working: Joints7
+    support_normal_force: Force
+    posture: Joints29
+    palm_position: Vec3
+    diagnostics: DiagnosticsFile
+
+
+@dataclass(frozen=True, kw_only=True)
+class SupportConfigurationFile:
+    """The whole support-configuration file (format `shs-support-configuration`, version 1)."""
+
+    format: Name
+    version: Annotated[int, Range(0, 1000)]
+    status: Literal["success", "failed"]
+    valid: bool
+    violations: Annotated[tuple[Violation, ...], MaxLen(64)]
+    region: RegionRefFile
+    robot: Name
+    working_side: Side
+    joint_names: Annotated[tuple[Name, ...], MaxLen(NUM_JOINTS)]
+    x_s: XsFile
+    base: BaseFile
+    k_star: Vec18
+    k_star_names: Annotated[tuple[Name, ...], MaxLen(18)] = K_STAR_NAMES
+    hand: HandFile
+    support_hand: SupportHandFile
+    solver: SolverInfo
+    settings: Annotated[dict[Name, Any], MaxLen(64)]
+    """The optimiser settings used (free-form provenance: finite numbers, bounded sizes)."""
+    samples: Annotated[tuple[SampleFile, ...], MaxLen(MAX_SAMPLES)]
+
+    def validate(self, source: str) -> None:
+        desc = default_description()
+        require(
+            self.robot == desc.name,
+            "a configuration for another robot",
+            source=source,
+            key="robot",
+            expected=desc.name,
+            found=self.robot,
+        )
+        require(
+            len(self.joint_names) == NUM_JOINTS,
+            f"expected the {NUM_JOINTS} joint names",
+            source=source,
+            key="joint_names",
+            expected=f"{NUM_JOINTS} names",
+            found=f"{len(self.joint_names)} names",
+        )
+        wrong = [i for i, (a, b) in enumerate(zip(self.joint_names, desc.joint_names, strict=True)) if a != b]
+        require(
+            not wrong,
+            "not the robot's joints in Unitree motor order (the order of every posture)",
+            source=source,
+            key=f"joint_names[{wrong[0]}]" if wrong else "joint_names",
+            expected=desc.joint_names[wrong[0]] if wrong else None,
+            found=self.joint_names[wrong[0]] if wrong else None,
+        )
+        require(
+            self.k_star_names == K_STAR_NAMES,
+            "k* entries in another order",
+            source=source,
+            key="k_star_names",
+            expected=list(K_STAR_NAMES),
+            found=list(self.k_star_names),
+        )
+        require(bool(self.samples), "no samples", source=source, key="samples", expected="at least one sample")
+        for i, smp in enumerate(self.samples):
+            require(
+                smp.index == i,
+                "samples out of order",
+                source=source,
+                key=f"samples[{i}].index",
+                expected=i,
+                found=smp.index,
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -278,137 +520,103 @@ class SupportConfiguration:
         Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=120))
 
     @classmethod
-    def from_dict(cls, data: Any, source: str = "<dict>", *, allow_invalid: bool = False) -> SupportConfiguration:
-        """Parse plain data; raises `ConfigError` naming the key on a malformed file.
+    def from_dict(
+        cls, data: Any, source: str = "<dict>", *, allow_invalid: bool = False, working_side: Side | None = None
+    ) -> SupportConfiguration:
+        """Parse plain data (a `SupportConfigurationFile`); raises `ConfigError` naming the key.
+
+        Args:
+            data: the parsed YAML.
+            source: where it came from (named in every error).
+            allow_invalid: accept a failed or invalid solve (to inspect it).
+            working_side: the run's working hand; a configuration solved for the other one is
+                refused (None: no check).
 
         Raises:
+            ConfigError: a malformed file (unknown or missing key, a value of the wrong type or
+                out of its range, a vector of the wrong length), or a configuration for the
+                other `working_side` (key `working_side`).
             InvalidSupportConfigurationError: the file records a failed or invalid solve and
                 `allow_invalid` is False.
         """
-        r = _Reader(data, source)
-        fmt = r.get("format", str)
-        if fmt != SUPPORT_FORMAT:
+        if isinstance(data, dict) and "format" in data and data["format"] != SUPPORT_FORMAT:
             raise ConfigError(
-                "not a support-configuration file", source=source, key="format", expected=SUPPORT_FORMAT, found=fmt
+                "not a support-configuration file",
+                source=source,
+                key="format",
+                expected=SUPPORT_FORMAT,
+                found=data["format"],
             )
-        version = r.get("version", int)
-        if version != SUPPORT_VERSION:
+        head_keys = ("format", "version", "status", "valid", "violations")
+        head_data = {k: data[k] for k in head_keys if k in data} if isinstance(data, dict) else data
+        head = from_dict(SupportHeader, head_data, source=source)
+        if head.version != SUPPORT_VERSION:
             raise ConfigError(
-                "unsupported version", source=source, key="version", expected=SUPPORT_VERSION, found=version
+                "unsupported version", source=source, key="version", expected=SUPPORT_VERSION, found=head.version
             )
-        status = r.get("status", str)
-        valid = r.get("valid", bool)
-        violations = tuple(
-            Violation(
-                term=str(v["term"]),
-                samples=tuple(int(i) for i in v.get("samples", [])),
-                message=str(v.get("message", "")),
-            )
-            for v in r.get("violations", list)
-        )
-        if (status != "success" or not valid) and not allow_invalid:
-            detail = "; ".join(f"{v.term}: {v.message}" for v in violations) or "no details recorded"
+        if (head.status != "success" or not head.valid) and not allow_invalid:
+            detail = "; ".join(f"{v.term}: {v.message}" for v in head.violations) or "no details recorded"
             raise InvalidSupportConfigurationError(
-                f"{source}: records a failed TRSO solve (status {status}, valid {valid}): {detail}"
+                f"{source}: records a failed TRSO solve (status {head.status}, valid {head.valid}): {detail}"
             )
-        joint_names = tuple(r.get("joint_names", list))
-        if len(joint_names) != 29:
-            raise ConfigError("expected the 29 joint names", source=source, key="joint_names", found=len(joint_names))
-        xs = r.get("x_s", dict)
-        missing = [n for n in X_S_NAMES if n not in xs]
-        if missing:
-            raise ConfigError("missing x_s entries", source=source, key=f"x_s.{missing[0]}")
-        hand = r.sub("hand")
-        sup = r.sub("support_hand")
-        sol = r.sub("solver")
-        samples = []
-        for i, raw in enumerate(r.get("samples", list)):
-            sr = _Reader(raw, source, f"samples[{i}].")
-            dg = sr.sub("diagnostics")
-            samples.append(
-                SupportSample(
-                    index=sr.get("index", int),
-                    target_position=sr.vec("target_position", 3),
-                    target_normal=sr.vec("target_normal", 3),
-                    target_force=sr.get("target_force", float),
-                    q_working=sr.vec("q_working", 7),
-                    support_normal_force=sr.get("support_normal_force", float),
-                    posture=sr.vec("posture", 29),
-                    palm_position=sr.vec("palm_position", 3),
-                    diagnostics=SampleDiagnostics(
-                        hand_position_error=dg.get("hand_position_error", float),
-                        hand_angle_error_deg=dg.get("hand_angle_error_deg", float),
-                        zmp=dg.vec("zmp", 2),
-                        zmp_margin=dg.get("zmp_margin", float),
-                        residual_wrench=dg.vec("residual_wrench", 6),
-                        ground_normal_force=dg.get("ground_normal_force", float),
-                        friction_ground=dg.get("friction_ground", float),
-                        friction_support=dg.get("friction_support", float),
-                        support_force=dg.vec("support_force", 3),
-                        com=dg.vec("com", 3),
-                        torque_utilisation=dg.get("torque_utilisation", float),
-                        torque_joint=dg.get("torque_joint", str),
-                    ),
+        f = from_dict(SupportConfigurationFile, data, source=source)
+        if working_side is not None:
+            if working_side not in ("left", "right"):
+                raise UnknownNameError("working side", str(working_side), ("left", "right"), source="argument")
+            if f.working_side != working_side:
+                raise ConfigError(
+                    f"a support configuration for the {f.working_side} working hand; this run works with the "
+                    f"{working_side} hand",
+                    source=source,
+                    key="working_side",
+                    expected=f"'{working_side}' (the run's working side)",
+                    found=f.working_side,
                 )
-            )
-        if not samples:
-            raise ConfigError("no samples", source=source, key="samples")
-        region = r.sub("region")
-        base = r.sub("base")
         return cls(
-            region_name=region.get("name", str),
-            region_file=region.get("file", str),
-            region_sha256=region.get("sha256", str),
-            robot=r.get("robot", str),
-            working_side=_side(r.get("working_side", str), source),
-            joint_names=joint_names,
-            x_s=np.array([float(xs[n]) for n in X_S_NAMES]),
-            base_position=base.vec("position", 3),
-            base_quat_wxyz=base.vec("quat_wxyz", 4),
-            k_star=r.vec("k_star", 18),
-            contact_offset=hand.vec("contact_offset", 3),
-            palm_axis=hand.vec("palm_axis", 3),
+            region_name=f.region.name,
+            region_file=f.region.file,
+            region_sha256=f.region.sha256,
+            robot=f.robot,
+            working_side=f.working_side,
+            joint_names=f.joint_names,
+            x_s=np.array([getattr(f.x_s, n) for n in X_S_NAMES], dtype=float),
+            base_position=_a(f.base.position),
+            base_quat_wxyz=_a(f.base.quat_wxyz),
+            k_star=_a(f.k_star),
+            contact_offset=_a(f.hand.contact_offset),
+            palm_axis=_a(f.hand.palm_axis),
             support=SupportHandDiagnostics(
-                contact_point=sup.vec("contact_point", 3),
-                palm_position=sup.vec("palm_position", 3),
-                plane_distance=sup.get("plane_distance", float),
-                region_margin=sup.get("region_margin", float),
-                angle_error_deg=sup.get("angle_error_deg", float),
+                contact_point=_a(f.support_hand.contact_point),
+                palm_position=_a(f.support_hand.palm_position),
+                plane_distance=f.support_hand.plane_distance,
+                region_margin=f.support_hand.region_margin,
+                angle_error_deg=f.support_hand.angle_error_deg,
             ),
-            samples=tuple(samples),
-            solver=SolverInfo(
-                status="success" if sol.get("status", str) == "success" else "failed",
-                message=sol.get("message", str),
-                exit_mode=sol.get("exit_mode", int),
-                iterations=sol.get("iterations", int),
-                warm_start_iterations=sol.get("warm_start_iterations", int),
-                evaluations=sol.get("evaluations", int),
-                time_s=sol.get("time_s", float),
-                objective=sol.get("objective", float),
-                terms={str(k): float(v) for k, v in sol.get("terms", dict).items()},
-                gradients="finite-difference" if sol.get("gradients", str) == "finite-difference" else "analytic",
-            ),
-            valid=bool(valid),
-            violations=violations,
-            settings=dict(r.get("settings", dict)),
+            samples=tuple(_sample(s) for s in f.samples),
+            solver=f.solver,
+            valid=f.valid,
+            violations=f.violations,
+            settings=dict(f.settings),
         )
 
     @classmethod
-    def load(cls, path: str | Path, *, allow_invalid: bool = False) -> SupportConfiguration:
-        """Load a support-configuration file.
+    def load(
+        cls, path: str | Path, *, allow_invalid: bool = False, working_side: Side | None = None
+    ) -> SupportConfiguration:
+        """Load a support-configuration file (read by `hal.schema.load_yaml`: a regular UTF-8
+        file, strict YAML).
+
+        Args:
+            path: the file.
+            allow_invalid: accept a failed or invalid solve (to inspect it).
+            working_side: the run's working hand; a configuration for the other one is refused.
 
         Raises:
-            ConfigError: unreadable or malformed file (naming the key).
+            ConfigError: unreadable or malformed file, or the other working side (naming the key).
             InvalidSupportConfigurationError: a failed solve, unless `allow_invalid`.
         """
-        src = str(path)
-        try:
-            data = yaml.safe_load(Path(path).read_text())
-        except OSError as exc:
-            raise ConfigError(f"cannot read support configuration: {exc.strerror}", source=src) from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"invalid YAML: {exc}", source=src) from exc
-        return cls.from_dict(data, source=src, allow_invalid=allow_invalid)
+        data = load_yaml(path, what="support configuration")
+        return cls.from_dict(data, source=str(path), allow_invalid=allow_invalid, working_side=working_side)
 
 
 #: Bundled solved configurations (files `data/<name lower>_support.yaml`).
@@ -422,9 +630,13 @@ def bundled_configuration_path(name: str = "T1") -> Path:
     return Path(str(resources.files("shs_runtime.trso").joinpath(f"data/{name.lower()}_support.yaml")))
 
 
-def load_bundled_configuration(name: str = "T1") -> SupportConfiguration:
-    """Load a bundled solved support configuration (T1, T2, T3)."""
-    return SupportConfiguration.load(bundled_configuration_path(name))
+def load_bundled_configuration(name: str = "T1", *, working_side: Side | None = None) -> SupportConfiguration:
+    """Load a bundled solved support configuration (T1, T2, T3; all for the right working hand).
+
+    Raises:
+        ConfigError: an unknown name, or `working_side` differs from the configuration's.
+    """
+    return SupportConfiguration.load(bundled_configuration_path(name), working_side=working_side)
 
 
 # ---------------------------------------------------------------------------------------
@@ -434,6 +646,38 @@ def _f(v: float) -> float:
 
 def _l(a: Any) -> list[float]:
     return [float(v) for v in np.asarray(a, dtype=float).ravel()]
+
+
+def _a(v: tuple[float, ...]) -> FloatArray:
+    return np.array(v, dtype=float)
+
+
+def _sample(s: SampleFile) -> SupportSample:
+    d = s.diagnostics
+    return SupportSample(
+        index=s.index,
+        target_position=_a(s.target_position),
+        target_normal=_a(s.target_normal),
+        target_force=s.target_force,
+        q_working=_a(s.q_working),
+        support_normal_force=s.support_normal_force,
+        posture=_a(s.posture),
+        palm_position=_a(s.palm_position),
+        diagnostics=SampleDiagnostics(
+            hand_position_error=d.hand_position_error,
+            hand_angle_error_deg=d.hand_angle_error_deg,
+            zmp=_a(d.zmp),
+            zmp_margin=d.zmp_margin,
+            residual_wrench=_a(d.residual_wrench),
+            ground_normal_force=d.ground_normal_force,
+            friction_ground=d.friction_ground,
+            friction_support=d.friction_support,
+            support_force=_a(d.support_force),
+            com=_a(d.com),
+            torque_utilisation=d.torque_utilisation,
+            torque_joint=d.torque_joint,
+        ),
+    )
 
 
 def _sample_dict(s: SupportSample) -> dict[str, Any]:
@@ -462,49 +706,3 @@ def _sample_dict(s: SupportSample) -> dict[str, Any]:
             "torque_joint": d.torque_joint,
         },
     }
-
-
-def _side(v: str, source: str) -> Literal["left", "right"]:
-    if v == "left":
-        return "left"
-    if v == "right":
-        return "right"
-    raise ConfigError("invalid choice", source=source, key="working_side", expected="left or right", found=v)
-
-
-class _Reader:
-    """Typed access to a mapping with errors naming the dotted key."""
-
-    def __init__(self, data: Any, source: str, prefix: str = "") -> None:
-        if not isinstance(data, dict):
-            raise ConfigError(
-                "expected a mapping", source=source, key=prefix.rstrip(".") or None, found=type(data).__name__
-            )
-        self.data, self.source, self.prefix = data, source, prefix
-
-    def get(self, key: str, tp: type) -> Any:
-        if key not in self.data:
-            raise ConfigError("missing required key", source=self.source, key=self.prefix + key)
-        v = self.data[key]
-        if tp is float and isinstance(v, int | float) and not isinstance(v, bool):
-            return float(v)
-        if tp is int and isinstance(v, int) and not isinstance(v, bool):
-            return v
-        if tp in (str, bool, list, dict) and isinstance(v, tp):
-            return v
-        raise ConfigError(f"expected {tp.__name__}", source=self.source, key=self.prefix + key, found=v)
-
-    def sub(self, key: str) -> _Reader:
-        return _Reader(self.get(key, dict), self.source, f"{self.prefix}{key}.")
-
-    def vec(self, key: str, n: int) -> FloatArray:
-        v = self.get(key, list)
-        try:
-            a = np.asarray(v, dtype=float)
-        except (TypeError, ValueError):
-            a = np.zeros(0)
-        if a.shape != (n,) or not np.all(np.isfinite(a)):
-            raise ConfigError(
-                "bad vector", source=self.source, key=self.prefix + key, expected=f"{n} finite numbers", found=v
-            )
-        return a

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hal.robot.description import default_description
-from policies.bracing import BracingConfig, hand_tip, remove_yaw, smoothstep, yaw_of
+from hal.mathutil import smoothstep
+from hal.robot.description import default_description, quat_to_matrix
+from policies.bracing import BracingConfig, hand_tip, remove_yaw
+from policies.wbkr import yaw_of
 from shs_runtime.eval.experiments import TrialSpec, run_trial
 
 
@@ -19,8 +21,8 @@ def test_hand_tip_is_the_distal_cap() -> None:
 
 def test_yaw_helpers() -> None:
     q = np.array([np.cos(0.2), 0.0, 0.0, np.sin(0.2)])
-    assert yaw_of(q) == pytest.approx(0.4)
-    assert yaw_of(remove_yaw(q, 0.4)) == pytest.approx(0.0, abs=1e-12)
+    assert yaw_of(quat_to_matrix(q)) == pytest.approx(0.4)
+    assert yaw_of(quat_to_matrix(remove_yaw(q, 0.4))) == pytest.approx(0.0, abs=1e-12)
     assert smoothstep(0.0) == 0.0 and smoothstep(1.0) == 1.0 and smoothstep(0.5) == pytest.approx(0.5)
 
 

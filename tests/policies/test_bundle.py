@@ -263,14 +263,14 @@ def test_onnx_exported_for_the_other_actor(bundle_copy):
 def test_nan_normaliser(bundle_copy):
     edit_manifest(bundle_copy, lambda m: m["actors"]["body"]["normalizer"]["mean"].__setitem__(17, math.nan))
     err = _raises(NormalizerError, bundle_copy, file="manifest.yaml",
-                  key="actors.body.normalizer.mean[17]", expected="finite", found="nan")
-    assert "joint_pos_rel[11]" in str(err)
+                  key="actors.body.normalizer.mean[17]", expected="[-10000, 10000]", found="nan")
+    assert "joint_pos_rel[11]" in str(err) and "finite" in str(err)
 
 
 def test_zero_std(bundle_copy):
     edit_manifest(bundle_copy, lambda m: m["actors"]["arm"]["normalizer"]["std"].__setitem__(140, 0.0))
     _raises(NormalizerError, bundle_copy, file="manifest.yaml", key="actors.arm.normalizer.std[140]",
-            expected="> 0", found="0.0")
+            expected="(0, 10000]", found="0.0")
 
 
 def test_wrong_normaliser_size(bundle_copy):
@@ -289,10 +289,10 @@ def test_wrong_normaliser_size(bundle_copy):
         (lambda m: m.update(colour="red"), "colour", None, None),
         (lambda m: m.update(working_side="middle"), "working_side", "left", "middle"),
         (lambda m: m["rates"].update(pd_hz=190.0), "rates.pd_hz", None, "190.0"),
-        (lambda m: m["action"].update(scale=-0.25), "action.scale", "> 0", "-0.25"),
-        (lambda m: m["action"].update(clip=0.0), "action.clip", "> 0", "0.0"),
-        (lambda m: m["action"]["q0"].update(left_knee_joint=5.0), "action.q0.left_knee_joint", "within", "5.0"),
-        (lambda m: m["action"]["kd"].update(waist_yaw_joint=-1.0), "action.kd.waist_yaw_joint", ">= 0", "-1.0"),
+        (lambda m: m["action"].update(scale=-0.25), "action.scale", "(0, 2]", "-0.25"),
+        (lambda m: m["action"].update(clip=0.0), "action.clip", "(0, 100]", "0.0"),
+        (lambda m: m["action"]["q0"].update(left_knee_joint=3.0), "action.q0.left_knee_joint", "within", "3.0"),
+        (lambda m: m["action"]["kd"].update(waist_yaw_joint=-1.0), "action.kd.waist_yaw_joint", "[0, 160]", "-1.0"),
         (lambda m: m["action"]["kp"].update(waist_yaw_joint="stiff"), "action.kp", None, "stiff"),
         (lambda m: m["actors"]["arm"].pop("joint_names"), "actors.arm.joint_names", None, None),
         (lambda m: m["actors"]["body"]["normalizer"].update(kind="zscore"), "actors.body.normalizer.kind",

@@ -7,12 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from calibration.surfaces import SurfaceCalibration, SurfacePlane
 from hal.errors import ConfigError
 from hal.robot.description import NUM_JOINTS
 from hal.types import RobotState
 from policies.bundle import PolicyOutputError, load_bundle
 from policies.controller import Controller, ControllerContext, TaskCommand
-from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference, SurfaceCalibration
+from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
 from policies.export import default_manifest, make_nan_on_upright_bundle, mlp_to_onnx, random_mlp, write_bundle
 from policies.observation import SLICES
 from policies.task import SceneSurfaces, check_runtime_match, policy_for_scene
@@ -90,7 +91,8 @@ def test_reset_zeroes_previous_action_and_latches_heading(tmp_path, desc):
 def test_observation_slices_at_activation(tmp_path, desc, kin):
     path = constant_bundle(tmp_path / "b", np.zeros(7), np.zeros(22))
     sup = SupportReference(base_quat_wxyz=(math.cos(0.1), 0.0, math.sin(0.1), 0.0))  # 0.2 rad lean
-    cfg = DualPolicyConfig(calibration=SurfaceCalibration(d_hat=0.42, n_S_H=(-1.0, 0.0, 0.0)), support=sup)
+    cal = SurfaceCalibration(support=SurfacePlane(normal_H=(-1.0, 0.0, 0.0), distance=0.42))
+    cfg = DualPolicyConfig(calibration=cal, support=sup)
     c = DualPolicyController(load_bundle(path), cfg)
     st = _state(desc, yaw=0.5)
     c.reset(st, CTX)
@@ -168,8 +170,8 @@ def test_policy_for_scene_builds_task_and_calibration(synthetic_bundle):
     np.testing.assert_allclose(task.p_hand_H, (0.5, 0.2, 1.0), atol=1e-12)  # ahead, to the right
     np.testing.assert_allclose(task.normal_H, (-1.0, 0.0, 0.0), atol=1e-12)
     cal = c.config.calibration
-    assert cal.d_hat == pytest.approx(0.5)
-    np.testing.assert_allclose(cal.n_S_H, (-1.0, 0.0, 0.0), atol=1e-12)
+    assert cal.support.distance == pytest.approx(0.5)
+    np.testing.assert_allclose(cal.support.normal_H, (-1.0, 0.0, 0.0), atol=1e-12)
     cmd = task(1.0)
     assert cmd.force == 15.0 and cmd.t == 1.0
     behind = SceneSurfaces(
@@ -193,3 +195,23 @@ def test_step_latency_is_recorded(synthetic_bundle, desc):
     assert set(rep["latency_us"]) == {"observation", "arm", "body", "step"}
     assert all(v["p50_us"] > 0 for v in rep["latency_us"].values())
     assert len(rep["action_range"]) == 29
+
+
+def test_onnxruntime_refusing_a_graph_is_a_bundle_error_naming_the_file(synthetic_bundle, monkeypatch):
+    # ONNX Runtime's own exception types are not public API: whatever it raises is named and chained.
+    import onnxruntime as ort
+
+    from policies.bundle import OnnxSignatureError
+
+    class OrtFail(Exception):  # noqa: N818 - named like onnxruntime's private pybind exception types
+        pass
+
+    def refuse(*args, **kwargs):  # type: ignore[no-untyped-def]
+        raise OrtFail("[ONNXRuntimeError] : 1 : FAIL : Load model failed\nsecond line")
+
+    bundle = load_bundle(synthetic_bundle)
+    monkeypatch.setattr(ort, "InferenceSession", refuse)
+    with pytest.raises(OnnxSignatureError, match=r"cannot load the model: OrtFail: \[ONNXRuntimeError\]") as exc:
+        DualPolicyController(bundle)
+    assert str(exc.value.source).endswith("arm.onnx") and exc.value.key == "graph"
+    assert "second line" not in str(exc.value) and isinstance(exc.value.__cause__, OrtFail)

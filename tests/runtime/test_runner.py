@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hal.mathutil import smoothstep
 from hal.robot.description import NUM_JOINTS
 from hal.sim.backend import SimBackend, SimConfig
-from hal.types import RobotState
-from policies.controller import ControllerContext, JointTargets, TaskCommand
+from hal.types import JointTargets, RobotState
+from policies.controller import ControllerContext, TaskCommand
 from policies.hold import HoldController
 from shs_runtime.clock import WallClock
-from shs_runtime.runner import Mode, PdLayer, Runner, RunnerConfig, smoothstep
+from shs_runtime.runner import Mode, PdLayer, Runner, RunnerConfig
 from shs_runtime.sinks import AsyncSink, ListSink, TickRecord
 
 FAST = RunnerConfig(ramp_duration=0.5, hold_duration=0.25)
@@ -297,3 +298,27 @@ def test_runner_in_real_time_with_wall_clock():
 
 def test_mode_enum_values_are_the_summary_keys():
     assert {m.value for m in Mode} == {"passive", "ramp", "hold", "active", "soft_stop", "damping"}
+
+
+def test_inline_evaluators_contribute_to_the_summary_in_order():
+    calls: list[tuple[str, int, object]] = []
+
+    class Evaluation:
+        def __init__(self, name: str) -> None:
+            self.name, self.records = name, 0
+
+        def publish(self, record: TickRecord) -> None:
+            self.records += 1
+
+        def close(self) -> None:
+            pass
+
+        def contribute(self, summary) -> None:  # type: ignore[no-untyped-def]
+            calls.append((self.name, self.records, summary.task.get("by")))
+            summary.task = {"by": self.name}
+
+    summary = Runner(SimBackend(SimConfig()), config=FAST, inline_sinks=[Evaluation("a"), Evaluation("b")]).run(
+        0.5, handle_signals=False
+    )
+    assert calls == [("a", 100, None), ("b", 100, "a")] and summary.task == {"by": "b"}
+    assert summary.truth == {} and not summary.fell  # the loop itself never reads sim truth

@@ -16,8 +16,8 @@ import numpy as np
 
 from hal.sim.backend import SimBackend, SimConfig
 from hal.sim.faults import Fault
-from hal.types import JointCommand, RobotState
-from policies.controller import ControllerContext, JointTargets, TaskCommand
+from hal.types import JointCommand, JointTargets, RobotState
+from policies.controller import ControllerContext, TaskCommand
 from policies.hold import HoldController
 from safety.supervisor import Event
 from safety.watchdogs import tilt_of

@@ -52,4 +52,5 @@ def test_shs_run_prints_every_verdict_change_and_writes_it_to_the_json(tmp_path,
     assert "shs-run: tick 0: temperature ok -> warn" in text  # printed live
     events = json.loads(out.read_text())["safety"]["events"]
     assert events[0]["watchdog"] == "temperature" and events[0]["level"] == "warn"
-    assert set(events[0]) == {"tick", "watchdog", "level", "previous", "reason", "values", "reaction"}
+    assert set(events[0]) == {"tick", "watchdog", "kind", "level", "previous", "reason", "values", "reaction"}
+    assert events[0]["kind"] == "temperature"

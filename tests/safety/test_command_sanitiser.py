@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from hal.robot.description import NUM_JOINTS, default_description
-from policies.controller import JointTargets
+from hal.types import JointTargets
 from safety.command import CommandSanitiser
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")  # inf - inf in the inputs, on purpose

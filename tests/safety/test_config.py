@@ -31,12 +31,12 @@ def test_defaults_are_the_safety_md_numbers():
 @pytest.mark.parametrize(
     ("text", "key", "message"),
     [
-        ("motion:\n  max_tilt: 4.0\n", "motion.max_tilt", "(0, pi)"),
+        ("motion:\n  max_tilt: 4.0\n", "motion.max_tilt", "(0, 3.14159)"),
         ("motion:\n  max_tlt: 1.0\n", "motion.max_tlt", "unknown key"),
         ("thermal:\n  winding_warn: 130\n", "thermal.winding_warn", "increase"),
-        ("timing:\n  overrun_limit: 0\n", "timing.overrun_limit", ">= 1"),
+        ("timing:\n  overrun_limit: 0\n", "timing.overrun_limit", "[1, 1000000]"),
         ("torque:\n  joint_stop: high\n", "torque.joint_stop", "number"),
-        ("thermal:\n  model:\n    '5020': {time_constant_s: -1, rise_at_peak_c: 700}\n", "time_constant_s", "> 0"),
+        ("thermal:\n  model:\n    '5020': {time_constant_s: -1, rise_at_peak_c: 700}\n", "time_constant_s", "(0, 3600"),
         ("state: 4\n", "state", "mapping"),
     ],
 )

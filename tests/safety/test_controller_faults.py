@@ -10,7 +10,7 @@ import pytest
 
 import shs_runtime.executor as executor_mod
 from hal.sim.backend import SimConfig
-from policies.controller import JointTargets
+from hal.types import JointTargets
 from policies.export import make_nan_on_upright_bundle
 from shs_runtime.runner import RunnerConfig
 

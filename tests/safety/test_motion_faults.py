@@ -14,6 +14,7 @@ from hal.robot.pinocchio_model import RobotKinematics
 from hal.sim import faults as fx
 from hal.sim.backend import SimConfig
 from safety.config import SafetyConfig
+from safety.supervisor import FaultKind
 from shs_runtime.runner import RunnerConfig
 
 from ._harness import ACTIVE_FROM, StubController, commanded_torque, is_damping, run, tilt
@@ -39,10 +40,13 @@ def _oracle(r, kin: RobotKinematics) -> tuple[int | None, str]:
 @pytest.mark.parametrize(
     ("push", "expect"),
     [
-        (fx.Push(start=120, duration=40, force=(0.0, 400.0, 0.0)), ("pelvis_height", "pelvis")),  # shove sideways
-        (fx.Push(start=120, duration=30, torque=(0.0, 0.0, 300.0)), ("motion", "gyro")),  # spin
-        (fx.Push(start=120, duration=3, body="right_hand_link", force=(0.0, -300.0, 300.0)), ("motion", "dq")),  # knock
-        (fx.Push(start=120, duration=100, force=(0.0, 0.0, -2500.0)), ("motion", "dq")),  # crush: knees buckle
+        (fx.Push(start=120, duration=40, force=(0.0, 400.0, 0.0)), ("pelvis_height", "pelvis", "pelvis_drop")),  # shove
+        (fx.Push(start=120, duration=30, torque=(0.0, 0.0, 300.0)), ("motion", "gyro", "body_rate")),  # spin
+        (
+            fx.Push(start=120, duration=3, body="right_hand_link", force=(0.0, -300.0, 300.0)),
+            ("motion", "dq", "joint_velocity"),
+        ),  # knock
+        (fx.Push(start=120, duration=100, force=(0.0, 0.0, -2500.0)), ("motion", "dq", "joint_velocity")),  # crush
     ],
     ids=["shove", "spin", "knock", "crush"],
 )
@@ -53,6 +57,7 @@ def test_fall_and_runaway_damp_in_the_tick_the_threshold_is_crossed(push, expect
     damp = r.first_mode("damping")
     assert damp == crossed, f"crossed at {crossed}, damping at {damp}"  # latency 0 (bound: +1)
     assert r.first_event(expect[0], "damp").tick == damp
+    assert r.first_event(expect[0], "damp").kind.value == expect[2] in r.summary.safety["fault_kinds"]
     assert all(is_damping(rec.command) for rec in r.records if rec.tick >= damp)
 
 
@@ -63,7 +68,8 @@ def test_tilt_alone_damps_in_the_tick_it_passes_1_rad(kin):
     r = run(2.0, config=cfg, faults=[fx.Push(start=120, duration=40, force=(0.0, 400.0, 0.0))])
     crossed = next(rec.tick for rec in r.records if tilt(rec) > 1.0)
     assert r.first_event("motion", "damp").tick == crossed == r.first_mode("damping")
-    assert "tilt" in r.first_event("motion", "damp").reason
+    assert r.first_event("motion", "damp").kind is FaultKind.TILT and "tilt" in r.first_event("motion", "damp").reason
+    assert r.summary.fell and r.summary.safety["kind"] == "tilt"
 
 
 @pytest.mark.slow
@@ -109,7 +115,7 @@ def test_a_joint_beyond_its_hard_limit_soft_stops_and_the_robot_stays_up():
         faults=[fx.SetField(start=onset, duration=5, name="q", index=25, value=2.09 + 0.1)],
     )
     e = r.first_event("joint_limits", "soft_stop")
-    assert e.tick == onset and e.values["joint"] == "right_elbow_joint"
+    assert e.tick == onset and e.values["joint"] == "right_elbow_joint" and e.kind is FaultKind.JOINT_LIMIT
     assert r.first_mode("soft_stop") == onset
     # Release (the controller lets go for 1 s), blend (2 s), then hold: latched, no re-activation.
     assert r.modes() == ["ramp", "hold", "active", "soft_stop", "hold"]
@@ -120,6 +126,7 @@ def test_a_joint_beyond_its_hard_limit_soft_stops_and_the_robot_stays_up():
 def test_an_absurd_joint_reading_damps():
     r = run(1.0, faults=[fx.SetField(start=120, duration=1, name="q", index=3, value=5.0)])
     assert r.first_event("joint_limits", "damp").tick == 120 == r.first_mode("damping")
+    assert r.first_event("joint_limits", "damp").kind is FaultKind.IMPLAUSIBLE_READING
 
 
 # -- row: start from a far or tilted pose -> refuse to engage; ramp over 2-3 s otherwise -----

@@ -27,6 +27,7 @@ def test_no_fresh_state_damps_after_4_ticks_and_latches():
     assert damp - S <= STALE + 1  # the suite's latency bound: threshold + at most one tick
     e = r.first_event("state_fresh", "damp")
     assert e.tick == damp and e.values["stale_ticks"] == STALE + 1 and e.reaction == "damp"
+    assert e.kind.value == "stale_state" and r.summary.faults[0]["kind"] == "stale_state"
     assert r.first_event("state_fresh", "warn").tick == S + 1
     # Damping is kp 0, kd 3..8, tau 0 on every joint, and it latches: frames came back at S+30.
     assert all(is_damping(rec.command) for rec in r.records if rec.tick >= damp)
@@ -100,6 +101,7 @@ def test_broken_state_skips_the_controller_and_damps_in_the_same_tick(name, inde
     e = r.first_event("state_finite", "damp")
     assert e.tick == onset
     assert name in e.reason or "quaternion" in e.reason
+    assert e.kind.value == ("implausible_reading" if name == "imu_quat" else "non_finite")
     # The controller never saw the broken state (nor anything after it: latched).
     calls_before = sum(1 for rec in r.records if rec.tick < onset and rec.mode == "active" and rec.control_tick)
     assert ctrl.calls == calls_before

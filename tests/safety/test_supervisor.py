@@ -13,7 +13,7 @@ from hal.sim import faults as fx
 from hal.sim.backend import SimBackend, SimConfig
 from hal.sim.thermal import MotorThermalModel, ThermalConfig
 from hal.types import RobotState
-from safety.supervisor import OK, EStop, Level, Phase, Supervisor, Verdict
+from safety.supervisor import OK, EStop, FaultKind, Level, Phase, Supervisor, Verdict
 from safety.watchdogs import build_supervisor
 
 
@@ -46,7 +46,7 @@ class Scripted:
 
     def check(self, state, command, tick):  # type: ignore[no-untyped-def]
         lv = self.levels.pop(0) if self.levels else Level.OK
-        return OK if lv is Level.OK else Verdict(lv, f"{lv.name} on purpose", {"k": 1})
+        return OK if lv is Level.OK else Verdict(lv, f"{lv.name} on purpose", {"k": 1}, kind=FaultKind.TORQUE)
 
     def reset(self) -> None:
         self.resets += 1
@@ -68,7 +68,36 @@ def test_levels_escalate_and_latch_and_every_change_is_an_event():
     assert sup.events[2].reaction == "derate"  # latched: the quantity recovering changes nothing
     d = sup.events[3].as_dict()
     assert d["level"] == "soft_stop" and d["reaction"] == "soft_stop" and d["tick"] == 3
+    assert d["kind"] == "torque" and sup.events[2].kind is FaultKind.NONE  # a cleared level: no kind
     assert sup.trips == 1 and sup.summary()["latched"] == "soft_stop"
+    assert sup.summary()["kind"] == "torque" and sup.fault_kinds == (FaultKind.TORQUE,) and not sup.fell
+
+
+def test_a_verdict_above_ok_must_name_its_kind():
+    with pytest.raises(ValueError, match="FaultKind"):
+        Verdict(Level.WARN, "no kind")
+    assert Verdict(Level.OK).kind is FaultKind.NONE
+
+
+def test_fell_means_a_fall_kind_was_a_fault_even_at_an_unchanged_level():
+    class Motion:
+        name, phase = "motion", Phase.STATE
+
+        def __init__(self) -> None:
+            self.kinds = [FaultKind.BODY_RATE, FaultKind.TILT]
+
+        def check(self, state, command, tick):  # type: ignore[no-untyped-def]
+            return Verdict(Level.DAMP, "falling", kind=self.kinds.pop(0) if self.kinds else FaultKind.TILT)
+
+        def reset(self) -> None:
+            pass
+
+    sup = Supervisor([Motion()])
+    sup.check_state(_state(), 0)
+    assert not sup.fell and sup.latched_kind is FaultKind.BODY_RATE
+    sup.check_state(_state(), 1)  # still DAMP (no new event), now a tilt: the robot fell
+    assert sup.fell and sup.fault_kinds == (FaultKind.BODY_RATE, FaultKind.TILT)
+    assert len(sup.events) == 1 and FaultKind.TILT.is_fall and not FaultKind.BODY_RATE.is_fall
 
 
 def test_only_an_operator_reset_clears_the_latch():
@@ -94,7 +123,7 @@ def test_a_watchdog_that_raises_is_a_damping_fault():
 
     sup = Supervisor([Broken()])
     assert sup.check_state(_state(), 0) is Level.DAMP
-    assert "ZeroDivisionError" in sup.latched_reason
+    assert "ZeroDivisionError" in sup.latched_reason and sup.latched_kind is FaultKind.WATCHDOG_ERROR
 
 
 def test_a_broken_state_stops_the_state_phase_at_the_gate():

@@ -9,7 +9,7 @@ import pytest
 
 from hal.errors import ConfigError, ShsError
 from shs_runtime.trso.generic import GenericReference, compute_generic, load_configurations, medoid_index, normalise
-from shs_runtime.trso.support import load_bundled_configuration
+from shs_runtime.trso.support import bundled_configuration_path, load_bundled_configuration
 
 
 def test_medoid_is_closest_to_the_mean_in_normalised_space():
@@ -57,3 +57,24 @@ def test_generic_needs_two_and_skips_failed(tmp_path: Path):
     (tmp_path / "region.yaml").write_text("format: shs-trso-region/1\n")
     _, names, skipped = load_configurations(tmp_path)
     assert names == ["a.yaml"] and len(skipped) == 1 and "failed" in skipped[0]
+
+
+def test_a_configuration_for_the_other_working_side_is_skipped(tmp_path: Path):
+    load_bundled_configuration("T1").save(tmp_path / "a_support.yaml")
+    text = bundled_configuration_path("T2").read_text().replace("working_side: right", "working_side: left")
+    (tmp_path / "b_support.yaml").write_text(text)
+    _, names, skipped = load_configurations(tmp_path)
+    assert names == ["a_support.yaml"] and len(skipped) == 1
+    assert "b_support.yaml" in skipped[0] and "key 'working_side'" in skipped[0]
+    _, names, skipped = load_configurations(tmp_path, working_side="left")
+    assert names == ["b_support.yaml"] and "a_support.yaml" in skipped[0]
+
+
+def test_too_many_files_are_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    from shs_runtime.trso import generic
+
+    monkeypatch.setattr(generic, "MAX_CONFIGURATIONS", 3)
+    for i in range(4):
+        (tmp_path / f"r{i}.yaml").write_text("a: 1\n")
+    with pytest.raises(ConfigError, match="too many files"):
+        load_configurations(tmp_path)

@@ -30,7 +30,7 @@ def test_defaults_are_the_robot():
         ({"expected_mode_machine": 6}, "expected_mode_machine", "5 (29-DoF rev 1.0) or 0 (simulator)"),
         ({"domain_id": 233}, "domain_id", "[0, 232]"),
         ({"remote_estop_buttons": ["panic"]}, "remote_estop_buttons", "panic"),
-        ({"connect_timeout_s": 0}, "connect_timeout_s", "> 0"),
+        ({"connect_timeout_s": 0}, "connect_timeout_s", "(0, 600]"),
         ({"has_wrench": True}, "has_wrench", "F/T"),
         ({"interface": "eth0"}, "interface", "network_interface"),
     ],
