@@ -96,7 +96,8 @@ def test_bad_duration_names_the_argument(capsys, value):
         main(["--duration", value])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "argument --duration" in err and "(0, 86400]" in err or "expected a number" in err
+    assert "argument --duration" in err
+    assert "(0, 86400]" in err or "expected a number" in err
 
 
 def test_config_file_errors_name_file_and_key(tmp_path, capsys):
