@@ -50,6 +50,7 @@ __all__ = [
     "MaxLen",
     "Range",
     "arg_type",
+    "check_plain",
     "check_declared",
     "check_field",
     "from_dict",
@@ -189,7 +190,10 @@ def parse_yaml(text: str, source: str) -> Any:
 
 
 def parse_json(text: str, source: str) -> Any:
-    """Parse JSON strictly: NaN/Infinity, duplicate keys and deep nesting are refused."""
+    """Parse JSON strictly: duplicate keys and nesting deeper than `MAX_DEPTH` are refused.
+
+    NaN and Infinity parse as floats so that `from_dict` refuses them naming their key.
+    """
 
     def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -199,21 +203,18 @@ def parse_json(text: str, source: str) -> Any:
             out[k] = v
         return out
 
-    def constant(name: str) -> Any:
-        raise ConfigError("NaN and Infinity are not valid JSON numbers", source=source, found=name)
-
-    depth = 0
-    for ch in text:  # cheap depth bound before the recursive decoder sees it
-        if ch in "[{":
-            depth += 1
-            if depth > MAX_DEPTH:
-                raise ConfigError(f"JSON nested deeper than {MAX_DEPTH} levels", source=source)
-        elif ch in "]}":
-            depth -= 1
     try:
-        return json.loads(text, object_pairs_hook=pairs, parse_constant=constant)
+        data = json.loads(text, object_pairs_hook=pairs)
     except (ValueError, RecursionError) as exc:
         raise ConfigError(f"invalid JSON: {_one_line(exc)}", source=source) from exc
+    stack: list[tuple[Any, int]] = [(data, 1)]
+    while stack:  # iterative: the depth check must not recurse itself
+        node, depth = stack.pop()
+        if isinstance(node, dict | list):
+            if depth > MAX_DEPTH:
+                raise ConfigError(f"JSON nested deeper than {MAX_DEPTH} levels", source=source)
+            stack.extend((v, depth + 1) for v in (node.values() if isinstance(node, dict) else node))
+    return data
 
 
 def load_yaml(path: str | Path, *, what: str = "file", max_bytes: int = MAX_FILE_BYTES) -> Any:
@@ -380,6 +381,11 @@ def _convert(  # noqa: PLR0917 - internal recursion
     raise ConfigError(f"the schema can not read type {tp!r}", source=source, key=key)
 
 
+def check_plain(data: Any, source: str) -> Any:
+    """Free-form data read by a parser of its own: finite numbers, bounded strings and sizes."""
+    return _plain(data, source, "")
+
+
 def _plain(value: Any, source: str, key: str) -> Any:
     """Free-form data (e.g. provenance): still finite numbers, bounded strings and sizes."""
     if isinstance(value, float):
@@ -391,7 +397,7 @@ def _plain(value: Any, source: str, key: str) -> Any:
     if isinstance(value, list | tuple):
         return [_plain(v, source, f"{key}[{i}]") for i, v in enumerate(value)]
     if isinstance(value, dict):
-        return {k: _plain(v, source, f"{key}.{k}") for k, v in value.items()}
+        return {k: _plain(v, source, f"{key}.{k}" if key else str(k)) for k, v in value.items()}
     return value
 
 

@@ -23,6 +23,7 @@ import hashlib
 import importlib
 import json
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +35,7 @@ from numpy.typing import NDArray
 
 from hal.errors import ConfigError, ShsError
 from hal.robot.description import NUM_JOINTS, RobotDescription, Side, default_description
-from hal.schema import MaxLen, Range, from_dict, load_yaml, to_dict
+from hal.schema import MaxLen, Range, from_dict, load_yaml, parse_json, to_dict
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, layout_signature
 from policies.wbkr import KeypointFrames
 
@@ -44,6 +45,8 @@ BUNDLE_FORMAT = "shs-policy-bundle"
 FORMAT_VERSIONS = (1,)
 """Bundle format versions this runtime reads."""
 MANIFEST_FILE = "manifest.yaml"
+MAX_ONNX_BYTES = 256 << 20
+"""Largest policy file read [bytes] (a 256-256-128 actor is ~0.5 MB)."""
 MIN_OPSET = 13
 MAX_OPSET = int(onnx.defs.onnx_opset_version())
 ACTOR_DIMS = {"arm": 7, "body": 22}
@@ -307,8 +310,8 @@ def load_bundle(path: str | Path, desc: RobotDescription | None = None) -> Polic
         )
     mpath = root / MANIFEST_FILE
     notes: list[str] = []
-    if mpath.is_file():
-        manifest = parse_manifest(load_yaml(mpath), str(mpath))
+    if os.path.lexists(mpath):  # a manifest that can't be read is an error, never a fallback to the metadata
+        manifest = parse_manifest(load_yaml(mpath, what="bundle manifest"), str(mpath))
         contract_source = str(mpath)
     else:
         body_file = root / "body.onnx"
@@ -403,9 +406,9 @@ def _bare(exc: ConfigError) -> str:
 
 def _json(text: str, source: str) -> Any:
     try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ManifestError(f"invalid JSON: {exc}", source=source) from exc
+        return parse_json(text, source)
+    except ConfigError as exc:
+        raise ManifestError(_bare(exc), source=source, key=exc.key, found=exc.found) from exc
 
 
 def _check_names(
@@ -552,6 +555,14 @@ _DecodeError: type[Exception] = importlib.import_module("google.protobuf.message
 
 
 def _load_onnx(path: Path, key: str) -> onnx.ModelProto:
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise BundleFileError(f"cannot read ONNX model: {exc.strerror}", source=str(path), key=key,
+                              expected="a readable ONNX file", found=path.name) from exc
+    if not path.is_file() or size == 0 or size > MAX_ONNX_BYTES:
+        raise BundleFileError("not an ONNX model file", source=str(path), key=key,
+                              expected=f"a regular file of 1..{MAX_ONNX_BYTES} bytes", found=f"{size} bytes")
     try:
         return onnx.load(str(path))
     except OSError as exc:

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.errors import ConfigError, UnknownNameError
-from hal.schema import parse_json, read_text
+from hal.schema import check_plain, parse_json, read_text
 
 Side = Literal["left", "right"]
 SIDES: tuple[Side, Side] = ("left", "right")
@@ -376,7 +376,7 @@ def load_description(path: str | Path | None = None) -> RobotDescription:
         src = "hal/robot/data/g1_29dof.json"
     else:
         file, src = path, str(path)
-    raw = parse_json(read_text(file, what="robot description"), src)
+    raw = check_plain(parse_json(read_text(file, what="robot description"), src), src)
     if not isinstance(raw, dict):
         raise ConfigError("expected a JSON object", source=src, found=type(raw).__name__)
     for key in ("robot", "bodies", "actuators"):

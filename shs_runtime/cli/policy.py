@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         r = run_check(CheckConfig(bundle=args.bundle, seconds=args.seconds, seed=args.seed, strict=args.strict))
     except ShsError as exc:
-        print(f"shs-policy: refused: {exc}", file=sys.stderr)
+        print(f"shs-policy: error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(r, indent=2, default=str) if args.json else format_check(r))
     return 0 if r["ok"] else 1

@@ -120,7 +120,10 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     if args.support is not None:
         cfg = replace(cfg, support=str(args.support))
     if cfg.controller == "policy" and not cfg.bundle:
-        raise ConfigError("--controller policy needs --bundle DIR", source="argument", key="--bundle")
+        from_file = args.controller is None and args.config is not None
+        raise ConfigError("--controller policy needs --bundle DIR",
+                          source=str(args.config) if from_file else "argument",
+                          key="bundle" if from_file else "--bundle", expected="a policy bundle directory")
     if args.duration is not None:
         cfg = replace(cfg, duration=args.duration)
     sim = cfg.sim
@@ -133,8 +136,21 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         g1 = replace(g1, network_interface=args.network_interface)
     if args.domain_id is not None:
         g1 = replace(g1, domain_id=args.domain_id)
-    g1.validate("argument")
+    _validate_flags(g1, {"network_interface": "--network-interface", "domain_id": "--domain-id"}, args.config)
     return _safety_args(replace(cfg, sim=sim, g1=g1, viewer=cfg.viewer or args.viewer), args)
+
+
+def _validate_flags(section: Any, flags: dict[str, str], config: Path | None) -> None:
+    """Validate a config section after the flags were merged; an error names the flag (or the file)."""
+    try:
+        section.validate("argument")
+    except ConfigError as exc:
+        field_name = (exc.key or "").split(".")[0].split("[")[0]
+        if field_name not in flags:
+            raise ConfigError(exc.message, source=str(config) if config else "argument", key=exc.key,
+                              expected=exc.expected, found=exc.found) from exc
+        raise ConfigError(exc.message, source="argument", key=f"{flags[field_name]} (or {exc.key} in the config)",
+                          expected=exc.expected, found=exc.found) from exc
 
 
 def _safety_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
@@ -154,7 +170,7 @@ def _safety_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
         z = replace(z, connect=tuple(args.zenoh_connect))
     if args.zenoh_listen:
         z = replace(z, listen=tuple(args.zenoh_listen))
-    z.validate("argument")
+    _validate_flags(z, {"key": "--estop-key", "connect": "--zenoh-connect", "listen": "--zenoh-listen"}, args.config)
     return replace(cfg, runner=runner, estop=replace(estop, zenoh=z))
 
 
@@ -311,6 +327,8 @@ class EventPrinter:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.summary_json is not None:
+            check_output_path(args.summary_json, "--summary-json")
         cfg = resolve_config(args)
         job = None
         if cfg.controller == "bracing" and cfg.backend != "sim":
@@ -344,8 +362,12 @@ def main(argv: list[str] | None = None) -> int:
     if g1_frames is not None:
         summary.safety.setdefault("frames", {})["backend"] = g1_frames.as_dict()
     if args.summary_json is not None:
-        args.summary_json.parent.mkdir(parents=True, exist_ok=True)
-        args.summary_json.write_text(json.dumps(summary.as_dict(), indent=2, default=str) + "\n")
+        try:
+            args.summary_json.parent.mkdir(parents=True, exist_ok=True)
+            args.summary_json.write_text(json.dumps(summary.as_dict(), indent=2, default=str) + "\n")
+        except OSError as exc:
+            print(f"shs-run: error: cannot write {args.summary_json}: {exc.strerror}", file=sys.stderr)
+            return 2
     if not args.quiet:
         print(format_summary(summary))
         if g1_frames is not None:
@@ -354,6 +376,18 @@ def main(argv: list[str] | None = None) -> int:
             print(job.format(summary.task))
     failed = summary.fell or bool(summary.faults) or summary.error is not None
     return 1 if failed else 0
+
+
+def check_output_path(path: Path, key: str) -> None:
+    """Refuse an output path that can not become a file, before anything runs."""
+    if path.is_dir():
+        raise ConfigError("is a directory", source="argument", key=key, expected="a file path", found=str(path))
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError("a parent is not a directory", source="argument", key=key,
+                                  expected="a path under a directory", found=str(parent))
+            break
 
 
 def _run_with_estops(runner: Runner, cfg: RunConfig, *, quiet: bool) -> RunSummary:

@@ -36,7 +36,7 @@ def test_inspect_refusal_exits_2_with_the_key(bundle_copy, capsys):
     edit_manifest(bundle_copy, lambda m: m["observation"].update(size=144))
     assert cli.main(["inspect", str(bundle_copy)]) == 2
     err = capsys.readouterr().err
-    assert "refused" in err and "observation.size" in err and "144" in err
+    assert "error:" in err and "observation.size" in err and "144" in err
 
 
 def test_check_runs_in_sim_and_reports(synthetic_bundle, capsys):

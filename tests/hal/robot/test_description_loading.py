@@ -21,12 +21,12 @@ def test_the_bundled_description_loads_from_a_path():
     ("text", "says"),
     [
         ("[1, 2]", "expected a JSON object"),
-        ('{"robot": NaN}', "NaN and Infinity"),
+        ('{"robot": NaN}', "key 'robot': must be a finite number"),
         ('{"robot": "g1", "robot": "h1"}', "key 'robot': duplicate key"),
         ('{"robot": "g1", "bodies": []}', "key 'actuators': missing key"),
         ('{"robot": "g1", "bodies": [{"name": "b"}], "actuators": {}}', "key 'parent': missing key"),
         ('{"robot": "g1", "bodies": 5, "actuators": {}}', "malformed robot description"),
-        ("{" * 100 + "}" * 100, "nested deeper"),
+        ('{"robot": ' + "[" * 100 + "]" * 100 + "}", "nested deeper"),
         ('{"robot": ', "invalid JSON"),
     ],
 )
