@@ -203,18 +203,36 @@ def parse_json(text: str, source: str) -> Any:
             out[k] = v
         return out
 
+    if _json_depth(text) > MAX_DEPTH:  # before the recursive decoder sees it
+        raise ConfigError(f"JSON nested deeper than {MAX_DEPTH} levels", source=source)
     try:
-        data = json.loads(text, object_pairs_hook=pairs)
+        return json.loads(text, object_pairs_hook=pairs)
     except (ValueError, RecursionError) as exc:
         raise ConfigError(f"invalid JSON: {_one_line(exc)}", source=source) from exc
-    stack: list[tuple[Any, int]] = [(data, 1)]
-    while stack:  # iterative: the depth check must not recurse itself
-        node, depth = stack.pop()
-        if isinstance(node, dict | list):
-            if depth > MAX_DEPTH:
-                raise ConfigError(f"JSON nested deeper than {MAX_DEPTH} levels", source=source)
-            stack.extend((v, depth + 1) for v in (node.values() if isinstance(node, dict) else node))
-    return data
+
+
+def _json_depth(text: str) -> int:
+    """Deepest nesting of brackets outside strings (stops counting past `MAX_DEPTH`)."""
+    depth = deepest = 0
+    in_str = escaped = False
+    for ch in text:
+        if in_str:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_str = False
+        elif ch == '"':
+            in_str = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+            if deepest > MAX_DEPTH:
+                break
+        elif ch in "]}":
+            depth -= 1
+    return deepest
 
 
 def load_yaml(path: str | Path, *, what: str = "file", max_bytes: int = MAX_FILE_BYTES) -> Any:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hal.errors import ConfigError
-from hal.schema import read_text
+from hal.schema import parse_json, read_text
 from shs_runtime.eval import metrics as mt
 from shs_runtime.eval import stats as st
 from shs_runtime.eval.experiments import TrialData, save_npz
@@ -104,15 +104,15 @@ ROW_SCHEMA: dict[str, dict[str, str]] = {
     },
 }
 ROW_SCHEMA["transfer"] = ROW_SCHEMA["exp2"]
-#: Most rows of one table, deepest nesting of its JSON.
-MAX_ROWS, MAX_TABLE_DEPTH = 10_000, 8
+MAX_ROWS = 10_000
+"""Most rows of one table."""
 
 
 _KINDS = {
     "str": "a string",
     "bool": "true or false",
     "finite": "a finite number",
-    "number": "a number (NaN: not measured)",
+    "number": "a finite number, or NaN (not measured)",
     "finite list": "a list of finite numbers",
     "bool list": "a list of true/false",
 }
@@ -130,7 +130,7 @@ def _kind_ok(kind: str, v: Any) -> bool:
     if kind == "finite":
         return _is_number(v) and math.isfinite(v)
     if kind == "number":
-        return _is_number(v)
+        return _is_number(v) and not math.isinf(v)
     if kind == "finite list":
         return isinstance(v, list) and len(v) <= 1000 and all(_is_number(x) and math.isfinite(x) for x in v)
     if kind == "bool list":
@@ -138,64 +138,20 @@ def _kind_ok(kind: str, v: Any) -> bool:
     raise ValueError(kind)
 
 
-def _json_depth(text: str) -> int:
-    """Deepest nesting of brackets outside strings (checked before the recursive decoder)."""
-    depth = deepest = 0
-    in_str = esc = False
-    for ch in text:
-        if in_str:
-            if esc:
-                esc = False
-            elif ch == "\\":
-                esc = True
-            elif ch == '"':
-                in_str = False
-        elif ch == '"':
-            in_str = True
-        elif ch in "[{":
-            depth += 1
-            deepest = max(deepest, depth)
-            if deepest > MAX_TABLE_DEPTH:
-                break
-        elif ch in "]}":
-            depth -= 1
-    return deepest
-
-
 def load_table(path: Path) -> list[dict[str, Any]]:
     """One result table (``<exp>_<controller>.json``, written by `write_tables`).
 
     Read through `hal.schema.read_text` (a regular UTF-8 file of bounded size) and parsed
-    strictly (duplicate keys and deep nesting refused). Unlike a configuration, a table may hold
-    NaN: it records a metric that could not be measured (e.g. no contact in the window);
-    Infinity is refused. Every row must hold what the report reads (`ROW_SCHEMA`).
+    by `hal.schema.parse_json` (duplicate keys and deep nesting refused). Unlike a configuration,
+    a table may hold NaN: it records a metric that could not be measured (e.g. no contact in
+    the window); Infinity is refused. Every row must hold what the report reads (`ROW_SCHEMA`).
 
     Raises:
         ConfigError: unreadable or malformed table, or a row without a key the report needs
             or with a value of the wrong kind (naming the file and the row's key, `[i].key`).
     """
     src = str(path)
-    text = read_text(path, what="result table")
-    if _json_depth(text) > MAX_TABLE_DEPTH:
-        raise ConfigError(f"JSON nested deeper than {MAX_TABLE_DEPTH} levels", source=src)
-
-    def constant(name: str) -> float:
-        if name != "NaN":
-            raise ConfigError("Infinity is not a valid measurement", source=src, found=name)
-        return float("nan")
-
-    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for k, v in items:
-            if k in out:
-                raise ConfigError("duplicate key in JSON", source=src, key=k)
-            out[k] = v
-        return out
-
-    try:
-        rows = json.loads(text, parse_constant=constant, object_pairs_hook=pairs)
-    except (ValueError, RecursionError) as exc:
-        raise ConfigError(f"invalid JSON: {' '.join(str(exc).split())[:200]}", source=src) from exc
+    rows = parse_json(read_text(path, what="result table"), src)
     if not isinstance(rows, list):
         raise ConfigError("expected a list of trial rows", source=src, found=type(rows).__name__)
     if len(rows) > MAX_ROWS:
