@@ -152,6 +152,7 @@ class Verdict:
             raise ValueError(f"a {self.level.name} verdict needs a FaultKind ({self.reason!r})")
 
 
+_OK, _DERATE, _SOFT_STOP = Level.OK, Level.DERATE, Level.SOFT_STOP
 OK = Verdict(Level.OK)
 
 
@@ -315,10 +316,12 @@ class Supervisor:
         level = v.level
         if level is not self._levels[w.name]:
             self._record(tick, w.name, v)
-        elif level is Level.DERATE and v.derate < self.derate:
-            self.derate = max(v.derate, 0.0)
-        elif level >= Level.SOFT_STOP:
-            self._fault_kinds[v.kind] = None  # same level, maybe another kind (gyro, then tilt)
+        elif level is not _OK:  # OK, unchanged: the hot path (module constants: enum lookups cost)
+            if level is _DERATE:
+                if v.derate < self.derate:
+                    self.derate = max(v.derate, 0.0)
+            elif level >= _SOFT_STOP:
+                self._fault_kinds[v.kind] = None  # same level, maybe another kind (gyro, then tilt)
         return level
 
     def _record(self, tick: int, source: str, v: Verdict) -> None:
