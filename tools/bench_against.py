@@ -60,9 +60,10 @@ def main() -> int:
     ap.add_argument("bench", help="benchmark script in tools/ without .py, e.g. bench_runner")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--only", nargs="*", default=[], help="metrics to show (substrings of their paths)")
-    ap.add_argument("args", nargs=argparse.REMAINDER, help="-- then the benchmark's own arguments")
-    a = ap.parse_args()
-    bench_args = a.args[1:] if a.args[:1] == ["--"] else a.args
+    argv = sys.argv[1:]
+    cut = argv.index("--") if "--" in argv else len(argv)
+    a = ap.parse_args(argv[:cut])
+    bench_args = argv[cut + 1 :]  # after "--": the benchmark's own arguments
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp) / "base"
         subprocess.run(["git", "worktree", "add", "--detach", "-q", str(base), a.rev], cwd=REPO, check=True)
@@ -77,7 +78,7 @@ def main() -> int:
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=REPO, check=False)
     print(f"{a.bench} {' '.join(bench_args)}: {a.rev} vs this tree, {a.rounds} alternating rounds")
-    print(f"load average (1 min) base {loads['base']}, this {loads['this']}")
+    print(f"load average (1 min) base {[round(x, 2) for x in loads['base']]}, this {[round(x, 2) for x in loads['this']]}")
     print(f"{'metric':48s} {'base':>10s} {'this':>10s} {'ratio':>7s}")
     for key in results["base"][0]:
         if a.only and not any(s in key for s in a.only):
