@@ -78,7 +78,8 @@ def main() -> int:
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=REPO, check=False)
     print(f"{a.bench} {' '.join(bench_args)}: {a.rev} vs this tree, {a.rounds} alternating rounds")
-    print(f"load average (1 min) base {[round(x, 2) for x in loads['base']]}, this {[round(x, 2) for x in loads['this']]}")
+    rounded = {k: [round(x, 2) for x in v] for k, v in loads.items()}
+    print(f"load average (1 min) base {rounded['base']}, this {rounded['this']}")
     print(f"{'metric':48s} {'base':>10s} {'this':>10s} {'ratio':>7s}")
     for key in results["base"][0]:
         if a.only and not any(s in key for s in a.only):
