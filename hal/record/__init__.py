@@ -1,0 +1,1 @@
+"""The telemetry record format: channels, their versioned JSON schemas, encoding and decoding."""
