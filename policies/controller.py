@@ -8,8 +8,9 @@ damps and latches.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -74,4 +75,19 @@ class Controller(Protocol):
 
     def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:
         """Return joint targets for the next control period."""
+        ...
+
+
+@runtime_checkable
+class TelemetrySource(Protocol):
+    """A controller that reports what it computed, for the telemetry `control` channel.
+
+    Optional: the runner checks `isinstance(controller, TelemetrySource)` once. It calls
+    `telemetry()` only while no step is in flight (after a result, before the next step is
+    submitted), so the controller's buffers are quiet; the mapping must not alias buffers the
+    next `step` overwrites (return copies), because the record outlives the call.
+    """
+
+    def telemetry(self) -> Mapping[str, Any] | None:
+        """Named values of the last step (arrays, numbers, strings), or None."""
         ...

@@ -305,6 +305,11 @@ class DualPolicyController:
         return JointTargets(q=self.q_target, kp=self.kp, kd=self.kd)
 
     # -- diagnostics ----------------------------------------------------------------------
+    def telemetry(self) -> dict[str, Any]:
+        """Copies of the last o_t (143, before normalisation) and a_t (29, policy order, after
+        clipping) for the `control` channel (`policies.controller.TelemetrySource`)."""
+        return {"observation": self.builder.obs.copy(), "actions": self.action.copy()}
+
     @property
     def observation(self) -> FloatArray:
         """The last o_t (143,), before normalisation."""

@@ -45,7 +45,7 @@ from hal.robot.pinocchio_model import RobotKinematics
 from hal.schema import Range, to_dict
 from hal.timing import TimingStats
 from hal.types import JointCommand, JointTargets, RobotState
-from policies.controller import Controller, ControllerContext, TaskCommand
+from policies.controller import Controller, ControllerContext, TaskCommand, TelemetrySource
 from policies.hold import HoldController
 from safety.command import CommandSanitiser
 from safety.config import SafetyConfig
@@ -54,8 +54,8 @@ from safety.reactions import DerateFilter, SoftStop
 from safety.supervisor import FaultKind, Level, Supervisor
 from safety.watchdogs import build_supervisor, tilt_of
 from shs_runtime.clock import Clock, SimClock, WallClock
-from shs_runtime.executor import ControllerExecutor
-from shs_runtime.sinks import AsyncSink, Sink, TickRecord
+from shs_runtime.executor import ControllerExecutor, StepResult
+from shs_runtime.sinks import AsyncSink, ControlSample, Sink, TickRecord
 
 FloatArray = NDArray[np.float64]
 TaskFn = Callable[[float], TaskCommand | None]
@@ -172,6 +172,9 @@ class RunSummary:
     task: dict[str, Any] = field(default_factory=dict)
     """Task results of an evaluated job (the main job's e_f, e_tan...), from its evaluation sink;
     empty otherwise."""
+    replay: dict[str, Any] = field(default_factory=dict)
+    """Replay backend only: the recomputed commands compared with the recorded ones
+    (`shs_runtime.eval.replay.ReplayCheck`); empty otherwise."""
     error: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
@@ -231,6 +234,12 @@ class Runner:
         self.desc = desc or default_description()
         self.hold = HoldController(self.desc)
         self.controller: Controller = controller or self.hold
+        self._telemetry = self.controller.telemetry if isinstance(self.controller, TelemetrySource) else None
+        """The controller's extras for the `control` channel, read only while its worker is idle."""
+        self._control: ControlSample | None = None
+        """This tick's control sample (None on most ticks: no allocation)."""
+        self._control_extras: Any = None
+        self._submitted_task: TaskCommand | None = None
         if clock is None:
             if isinstance(backend, LockstepBackend) and backend.capabilities.supports_lockstep:
                 clock = SimClock(backend, cfg.pd_period)
@@ -246,7 +255,7 @@ class Runner:
         self.loop = self.supervisor.loop
         self.frames = FrameGate()
         self.task = task
-        self._sinks = [AsyncSink(s) for s in sinks]
+        self._sinks = [s if isinstance(s, AsyncSink) else AsyncSink(s) for s in sinks]
         self._inline = list(inline_sinks)
         self.pd = PdLayer(self.desc, cfg)
         self.kin = RobotKinematics.build(self.desc)
@@ -350,6 +359,8 @@ class Runner:
                     events=self.supervisor.drain_events(),
                     derate=self.derate.scale,
                     frame_ok=raw is self._state,
+                    control=self._control,
+                    extras=self._control_extras,
                 )
                 for sink in self._sinks:
                     sink.publish(record)
@@ -506,6 +517,7 @@ class Runner:
     def _tick(self, raw: RobotState) -> tuple[JointCommand, bool]:
         sup = self.supervisor
         t0 = time.perf_counter_ns()
+        self._control = self._control_extras = None
         state, _ = self.frames.accept(raw)
         level = sup.check_state(state, self.tick)
         t_sup = time.perf_counter_ns() - t0
@@ -613,6 +625,7 @@ class Runner:
                 t0 = time.perf_counter_ns()
                 self._targets = self.hold.step(state, None)
                 self.control_stats.add((time.perf_counter_ns() - t0) * 1e-9)
+                self._control = ControlSample(self.hold.name, self.tick, None, self._targets)
             targets = self._targets
         cmd = self.pd.command(targets)
         if cmd is None:
@@ -645,8 +658,9 @@ class Runner:
         if ex is None:
             if control_tick:
                 t0 = time.perf_counter()
+                command = self._task_command(scale, task)
                 try:
-                    new = self.controller.step(state, self._task_command(scale, task))
+                    new = self.controller.step(state, command)
                 except Exception as exc:  # a failing controller is a fault, not a crash
                     self.supervisor.trip(
                         self.tick,
@@ -660,12 +674,15 @@ class Runner:
                 self.control_stats.add(d)
                 loop.last_step_s = d
                 loop.overruns_in_row = loop.overruns_in_row + 1 if d > budget else 0
+                self._sample(new, self.tick, command)
         else:
-            # A late result first (it frees the worker), then this tick's step, if due.
-            results = [ex.poll(self.tick)]
+            # A late result first (it frees the worker), then this tick's step, if due. Each
+            # result is sampled for telemetry as it is taken, while the worker is idle.
+            results = [self._take(ex.poll(self.tick))]
             if control_tick and not ex.busy:
-                ex.submit(state, self._task_command(scale, task), self.tick)
-                results.append(ex.poll(self.tick))
+                self._submitted_task = self._task_command(scale, task)
+                ex.submit(state, self._submitted_task, self.tick)
+                results.append(self._take(ex.poll(self.tick)))
             for res in results:
                 if res is None:
                     continue
@@ -700,6 +717,16 @@ class Runner:
             tau[self._working] *= scale
             targets = JointTargets(q=targets.q, kp=kp, kd=targets.kd, tau_ff=tau, dq=targets.dq)
         return targets
+
+    def _take(self, res: StepResult | None) -> StepResult | None:
+        """A finished step's result, sampled for the `control` channel (the worker is idle now)."""
+        if res is not None and res.targets is not None:
+            self._sample(res.targets, res.submitted_tick, self._submitted_task)
+        return res
+
+    def _sample(self, targets: JointTargets, submitted_tick: int, task: TaskCommand | None) -> None:
+        self._control = ControlSample(self.controller.name, submitted_tick, task, targets)
+        self._control_extras = self._telemetry() if self._telemetry is not None else None
 
     def _operator_reset(self, state: RobotState) -> Level:
         sup = self.supervisor

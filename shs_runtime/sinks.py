@@ -12,11 +12,27 @@ from __future__ import annotations
 import collections
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from hal.types import JointCommand, RobotState
+from hal.types import JointCommand, JointTargets, RobotState
+from policies.controller import TaskCommand
 from safety.supervisor import Event
+
+
+@dataclass(frozen=True, slots=True)
+class ControlSample:
+    """A controller's inputs and outputs on a tick where it produced new targets (50 Hz)."""
+
+    controller: str
+    """What produced the targets: the ACTIVE controller's name, or "hold" in HOLD."""
+    submitted_tick: int
+    """PD tick whose state the step used (earlier than the record's tick when the result came late)."""
+    task: TaskCommand | None
+    """The task command given to the step (derated force included)."""
+    targets: JointTargets
+    """The controller's targets, before the runner's derate and the PD layer."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,8 +54,9 @@ class TickRecord:
     """Loop compute time of the previous tick [s]."""
     safety_level: str
     """The supervisor's latched level (ok, warn, derate, soft_stop, damp, passive)."""
-    extras: dict[str, Any] | None = None
-    """Controller-specific data (observation, actions...)."""
+    extras: Mapping[str, Any] | None = None
+    """Controller-specific data of `control` (`policies.controller.TelemetrySource`: observation,
+    actions...); None without new targets or for a controller without telemetry."""
     events: tuple[Event, ...] = ()
     """Safety events (verdict changes) of this tick."""
     derate: float = 1.0
@@ -47,6 +64,8 @@ class TickRecord:
     frame_ok: bool = True
     """False when the backend's frame was dropped (no new frame, repeated or backwards tick)
     and `state` is the last accepted one."""
+    control: ControlSample | None = None
+    """Set on ticks where a controller produced new targets (the `control` channel)."""
 
 
 class Sink(Protocol):
@@ -144,6 +163,88 @@ class AsyncSink:
             "dropped": self.dropped,
             "error": repr(self.error) if self.error else None,
         }
+
+
+class PacedAsyncSink(AsyncSink):
+    """An `AsyncSink` for a sink behind a loop on a wall clock: it stays out of the loop's way.
+
+    `publish` only appends (no wake-up of the worker: a notify costs the loop 7-40 us). The
+    worker polls, and hands a record to the sink only in the quiet part of the loop's period,
+    from `quiet_from_s` after the latest publish until `quiet_until_s` after it, when the loop is
+    sleeping; so the sink's Python work never holds the GIL when the loop wakes up. When the loop
+    stops publishing (more than two periods), or the backlog exceeds `backlog` records, it
+    delivers without waiting.
+
+    Args:
+        period_s: the loop's period [s].
+        quiet_from_s: earliest delivery after a publish [s] (the loop finishes its tick);
+            default the smaller of 0.3 ms and a tenth of the period.
+        quiet_until_s: latest start of a delivery after a publish [s] (before the next tick,
+            leaving room for one delivery and the clock's final spin); default 0.7 periods.
+        backlog: deliver without waiting beyond this many queued records.
+    """
+
+    def __init__(
+        self,
+        sink: Sink,
+        maxlen: int = 2000,
+        name: str | None = None,
+        *,
+        period_s: float = 0.005,
+        quiet_from_s: float | None = None,
+        quiet_until_s: float | None = None,
+        backlog: int = 200,
+    ) -> None:
+        self._last_ns = 0
+        self._period_ns = round(period_s * 1e9)
+        self._from_ns = round((min(3e-4, 0.1 * period_s) if quiet_from_s is None else quiet_from_s) * 1e9)
+        self._until_ns = round((0.7 * period_s if quiet_until_s is None else quiet_until_s) * 1e9)
+        self._backlog = backlog
+        super().__init__(sink, maxlen, name)
+
+    def publish(self, record: TickRecord) -> None:
+        """Enqueue without blocking or waking anything (an append under the lock)."""
+        if self._closed or self.error is not None:
+            self.dropped += 1
+            return
+        with self._cv:
+            if len(self._queue) >= self._maxlen:
+                self._queue.popleft()
+                self.dropped += 1
+            self._queue.append(record)
+        self._last_ns = time.perf_counter_ns()
+
+    def _wait_ns(self) -> int:
+        """How long to wait before the next delivery (0: now)."""
+        if len(self._queue) > self._backlog or self._closed:
+            return 0
+        since = time.perf_counter_ns() - self._last_ns
+        if since < self._from_ns:
+            return self._from_ns - since
+        if since <= self._until_ns or since > 2 * self._period_ns:
+            return 0
+        return self._period_ns + self._from_ns - since  # just after the next publish
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                if not self._queue:
+                    if self._closed:
+                        return
+                    self._cv.wait(timeout=self._period_ns * 1e-9)
+                    continue
+            wait = self._wait_ns()
+            if wait > 0:
+                time.sleep(wait * 1e-9)
+                continue
+            with self._cv:
+                record = self._queue.popleft()
+            try:
+                self.sink.publish(record)
+                self.delivered += 1
+            except Exception as exc:  # a broken sink is reported, it never stops the loop
+                self.error = exc
+                return
 
 
 class ListSink:

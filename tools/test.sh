@@ -10,6 +10,15 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[dev]"
+# The dashboard's browser test needs Chromium (Debian package; ~20 s). Installed only where that
+# needs no prompt (root with apt, as on CI); elsewhere the test skips and says why.
+if [ ! -x /usr/bin/chromium ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "== chromium (for tests/dashboard/test_browser.py)"
+    if ! { DEBIAN_FRONTEND=noninteractive apt-get update -qq \
+           && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } >/dev/null; then
+        echo "chromium could not be installed: the browser test will skip"
+    fi
+fi
 echo "== ruff"
 .venv/bin/ruff check .
 echo "== import contracts"

@@ -15,8 +15,9 @@ channel is data (`CHANNELS`), written once into every recording so standard MCAP
 | `timing`  | 10 Hz                   | loop compute time, overruns                                    |
 | `truth`   | 10 Hz, sim only         | `SimTruth` (privileged: never an input of the loop)            |
 
-Zenoh key expressions are `shs/<robot_id>/<channel>`; MCAP topics are `/<channel>`. This module
-is on the ground floor so the replay backend (`hal.replay`) can decode what the runtime wrote.
+Zenoh key expressions are `shs/<robot_id>/<channel>`; MCAP topics are `/<channel>`; a recording
+also carries the `META_*` metadata records below (docs/recording.md). This module is on the
+ground floor so the replay backend (`hal.replay`) can decode what the runtime wrote.
 """
 
 from __future__ import annotations
@@ -28,10 +29,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import orjson
 
 from hal.errors import ConfigError
 from hal.robot.description import NUM_JOINTS
-from hal.types import JointCommand, RobotState, Wrench
+from hal.types import JointCommand, JointTargets, RobotState, Wrench
 
 SCHEMA_NAME = "shs.telemetry"
 SCHEMA_VERSION = 1
@@ -145,7 +147,11 @@ CHANNELS: dict[str, ChannelSpec] = {
             _object(
                 "control",
                 {
-                    "controller": {"type": "string"},
+                    "controller": {"type": "string", "description": "what produced the targets (hold, policy, ...)"},
+                    "submitted_tick": {
+                        "type": "integer",
+                        "description": "PD tick whose state the step used (< tick: the result arrived late)",
+                    },
                     "task": {
                         "type": ["object", "null"],
                         "properties": {
@@ -156,7 +162,10 @@ CHANNELS: dict[str, ChannelSpec] = {
                         },
                     },
                     "targets": {**_TARGETS, "type": ["object", "null"]},
-                    "extras": {"type": ["object", "null"], "description": "observation, actions, ..."},
+                    "extras": {
+                        "type": ["object", "null"],
+                        "description": "the controller's telemetry (dual policy: observation (143), actions (29))",
+                    },
                 },
                 ["controller"],
             ),
@@ -207,12 +216,72 @@ CHANNELS: dict[str, ChannelSpec] = {
 }
 
 
+# -------------------------------------------------------------------------------- recordings
+
+META_RUN = "shs.run"
+"""MCAP Metadata record of the run (string values): `schema`, `schema_version`, `robot`,
+`robot_description_sha256`, `working_side`, `backend`, `controller`, `clock` (lockstep | wall),
+`pd_period_s`, `start_time_ns` (log time of tick 0), `started_utc`, `library`."""
+META_CONFIG = "shs.run_config"
+"""MCAP Metadata record holding the run configuration as JSON under the key `json`."""
+META_ATTACHMENTS = "shs.attachments"
+"""MCAP Metadata record: attachment name -> sha256 of its bytes."""
+META_END = "shs.run_end"
+"""MCAP Metadata record written when the recording is closed (absent from a truncated file):
+`ticks`, `last_tick`, `missing_ticks`, `messages`, `reason`."""
+RUN_KEYS = (
+    "schema",
+    "schema_version",
+    "robot",
+    "robot_description_sha256",
+    "working_side",
+    "backend",
+    "controller",
+    "clock",
+    "pd_period_s",
+    "start_time_ns",
+)
+"""Keys every `META_RUN` record has (a reader refuses a recording without them)."""
+
+
 # -------------------------------------------------------------------------------- encoding
 
 
 def dumps(message: Mapping[str, Any]) -> bytes:
-    """One message as compact UTF-8 JSON (floats round-trip exactly; NaN/Inf written as such)."""
+    """One message as compact UTF-8 JSON (floats round-trip exactly; NaN/Inf written as such).
+
+    orjson writes the shortest round-trip decimal of each float, 20x faster than the json module
+    (1 us instead of 20 us for 29 floats: the recorder's and the telemetry's main cost), but it
+    writes NaN and Infinity as null; a message holding a non-finite float (a bad state is exactly
+    what a recording must keep) goes through the json module instead.
+    """
+    if _all_finite(message):
+        return orjson.dumps(message)
     return json.dumps(message, separators=(",", ":"), allow_nan=True).encode()
+
+
+def _all_finite(value: Any) -> bool:
+    """No NaN or infinity anywhere in plain data (a float list is checked by one C-level sum)."""
+    t = type(value)
+    if t is float:
+        return math.isfinite(value)
+    if t is dict:
+        return all(map(_all_finite, value.values()))
+    if t is list or t is tuple:
+        if not value:
+            return True
+        try:  # one C-level sum (inf - inf is NaN; an overflow only takes the slow path below)
+            first = type(value[0])
+            if first is float or first is int or first is bool:
+                return math.isfinite(sum(value))
+            if first is list and value[0] and type(value[0][0]) is float:  # e.g. temperature (29, 2)
+                return math.isfinite(sum(map(sum, value)))
+        except TypeError:  # not all numbers (None in a list)
+            pass
+        return all(map(_all_finite, value))
+    if isinstance(value, Mapping):
+        return all(map(_all_finite, value.values()))
+    return True
 
 
 def loads(data: bytes | memoryview, source: str = "<message>") -> dict[str, Any]:
@@ -305,6 +374,10 @@ def decode_command(msg: Mapping[str, Any], source: str = "<message>") -> JointCo
 def plain(value: Any) -> Any:
     """Numpy arrays and scalars, tuples and mappings as JSON-ready plain data."""
     if isinstance(value, np.ndarray):
+        if value.dtype == np.float32:
+            # The shortest decimal that reads back as the same float32 (not the float64 expansion
+            # of it): exact for a float32 reader, half the characters.
+            return value.astype(str).astype(np.float64).tolist()
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
@@ -315,3 +388,34 @@ def plain(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return value  # json writes NaN / Infinity; readers of this schema accept them
     return value
+
+
+def encode_targets(targets: JointTargets) -> dict[str, list[float]]:
+    """Joint targets as the `targets` object of a `control` message."""
+    return {
+        "q": targets.q.tolist(),
+        "dq": targets.dq.tolist(),
+        "kp": targets.kp.tolist(),
+        "kd": targets.kd.tolist(),
+        "tau_ff": targets.tau_ff.tolist(),
+    }
+
+
+def decode_targets(obj: Mapping[str, Any], source: str = "<message>") -> JointTargets:
+    """The `JointTargets` of a `targets` object (bit-identical to the one encoded)."""
+    try:
+        return JointTargets(
+            q=np.array(obj["q"], dtype=np.float64),
+            dq=np.array(obj["dq"], dtype=np.float64),
+            kp=np.array(obj["kp"], dtype=np.float64),
+            kd=np.array(obj["kd"], dtype=np.float64),
+            tau_ff=np.array(obj["tau_ff"], dtype=np.float64),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"malformed targets: {exc!r}", source=source, key="control.targets") from exc
+
+
+def encode_task(t: float, p_hand_H: Any, force: float, normal_H: Any) -> dict[str, Any]:
+    """A task command (`policies.controller.TaskCommand` fields) as the `task` object of a
+    `control` message (this floor does not know the policy types)."""
+    return {"t": t, "p_hand_H": plain(p_hand_H), "force": float(force), "normal_H": plain(normal_H)}

@@ -4,8 +4,11 @@
     shs-run --backend sim --realtime --viewer          # watch it (needs a display)
     shs-run --backend sim --config my_run.yaml         # sim/runner settings from YAML
     shs-run --backend sim --safety-config safety.yaml  # safety thresholds from YAML
-    shs-run --backend sim --estop-zenoh                # e-stop on any message on shs/control/estop
+    shs-run --backend sim --estop-zenoh                # e-stop: any message on shs/control/estop via tcp/127.0.0.1:7448
+    shs-run --backend sim --telemetry                  # live telemetry: shs/g1/** on tcp/127.0.0.1:7447
     shs-run --backend g1 --network-interface eth0      # the robot (debug mode, domain 0); see docs/g1_backend.md
+    shs-run --backend sim --record run.mcap            # record every tick (or --record DIR/: a timestamped file)
+    shs-run --backend replay --recording run.mcap      # replay it through the runner; compare the commands
 
 The CLI is thin: it parses arguments into a `RunConfig`, builds the backend, controller and
 runner, runs, prints the summary and exits non-zero on a fault or an error.
@@ -23,9 +26,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from hal.backend import Backend
+from hal.backend import Backend, LockstepBackend
 from hal.errors import ConfigError, NotAvailableError, ShsError
 from hal.g1.config import G1Config
+from hal.replay.backend import ReplayBackend
 from hal.robot.description import Side
 from hal.schema import Range, arg_type, from_dict, load_yaml
 from hal.sim.backend import SimBackend, SimConfig
@@ -34,12 +38,17 @@ from policies.controller import Controller
 from policies.dual_policy import SupportReference
 from safety.config import load_safety_config
 from safety.estop import EStopConfig, KeyboardEStop, ZenohEStop
+from shs_runtime.cli.recording import controller_notes, format_replay, plan_replay, repeat_operator, run_info
+from shs_runtime.eval.replay import ReplayCheck
 from shs_runtime.eval.truth import TruthConfig, TruthSink
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary, TaskFn
 from shs_runtime.sinks import Sink, TickRecord
+from shs_runtime.telemetry.config import TelemetryConfig
+from shs_runtime.telemetry.recorder import McapRecorder, format_recording, recording_path
 
 if TYPE_CHECKING:
     from shs_runtime.eval.experiments import MainJob
+    from shs_runtime.telemetry.zenoh_sink import ZenohTelemetry
 
 BACKENDS = ("sim", "g1", "replay")
 CONTROLLERS = ("bracing", "hold", "policy")
@@ -68,6 +77,12 @@ class RunConfig:
     """E-stop inputs: the terminal (on by default, only on a tty) and Zenoh (off by default)."""
     truth: TruthConfig = field(default_factory=TruthConfig)
     """Sim ground-truth evaluation (sim only): sampling and the truth-based fall threshold."""
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    """Live telemetry on Zenoh (off by default; on, the sim runs in real time)."""
+    record: str | None = None
+    """Record the run to this MCAP file, or to a timestamped file in this directory (docs/recording.md)."""
+    recording: str | None = None
+    """Backend replay: the recording to play (its run configuration is the replay's default)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -102,7 +117,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--estop-key", help="Zenoh key expression of the e-stop (default: shs/control/estop)")
     s.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
-    s.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    s.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                   help="e-stop: Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:7448)")
+    t = p.add_argument_group("telemetry")
+    t.add_argument("--telemetry", action="store_true",
+                   help="publish live telemetry on Zenoh under shs/<robot-id>/<channel> (off by default; "
+                        "the sim then runs in real time)")
+    t.add_argument("--telemetry-endpoint", action="append", metavar="ENDPOINT",
+                   help="listen for telemetry subscribers here (repeatable; default tcp/127.0.0.1:7447)")
+    t.add_argument("--robot-id", help="the <robot-id> of the telemetry key expressions (default g1)")
+    r = p.add_argument_group("recording and replay")
+    r.add_argument("--record", type=Path, metavar="PATH",
+                   help="record every tick to this MCAP file, or to a timestamped file in this directory")
+    r.add_argument("--recording", type=Path, metavar="FILE",
+                   help="replay: the recording to play (its configuration, unless --config/flags override keys)")
     return p
 
 
@@ -119,6 +147,10 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         cfg = replace(cfg, bundle=str(args.bundle))
     if args.support is not None:
         cfg = replace(cfg, support=str(args.support))
+    if args.record is not None:
+        cfg = replace(cfg, record=str(args.record))
+    if args.recording is not None:
+        cfg = replace(cfg, recording=str(args.recording))
     if cfg.controller == "policy" and not cfg.bundle:
         from_file = args.controller is None and args.config is not None
         raise ConfigError("--controller policy needs --bundle DIR",
@@ -170,8 +202,54 @@ def _safety_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
         z = replace(z, connect=tuple(args.zenoh_connect))
     if args.zenoh_listen:
         z = replace(z, listen=tuple(args.zenoh_listen))
-    _validate_flags(z, {"key": "--estop-key", "connect": "--zenoh-connect", "listen": "--zenoh-listen"}, args.config)
-    return replace(cfg, runner=runner, estop=replace(estop, zenoh=z))
+    _validate_flags(z, ESTOP_FLAGS, args.config)
+    return _telemetry_args(replace(cfg, runner=runner, estop=replace(estop, zenoh=z)), args)
+
+
+ESTOP_FLAGS = {"key": "--estop-key", "connect": "--zenoh-connect", "listen": "--zenoh-listen"}
+TELEMETRY_FLAGS = {"endpoints": "--telemetry-endpoint", "robot_id": "--robot-id"}
+
+
+def _telemetry_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
+    """--telemetry, --telemetry-endpoint and --robot-id on top of the config file."""
+    tel = cfg.telemetry
+    if args.telemetry:
+        tel = replace(tel, enabled=True)
+    if args.telemetry_endpoint:
+        tel = replace(tel, endpoints=tuple(args.telemetry_endpoint))
+    if args.robot_id is not None:
+        tel = replace(tel, robot_id=args.robot_id)
+    _validate_flags(tel, TELEMETRY_FLAGS, args.config)
+    sim = cfg.sim
+    if tel.enabled and cfg.backend == "sim":
+        sim = replace(sim, realtime=True)  # live telemetry is watched at the robot's pace
+    return replace(cfg, telemetry=tel, sim=sim)
+
+
+def error_keys(flags: dict[str, str], section: str, args: argparse.Namespace) -> tuple[str, dict[str, str]]:
+    """(source, keys) naming the fields of `section` in an error found when a session opens: the
+    flag when it was given, else the flag and the key of the config file."""
+    given = [getattr(args, flag.lstrip("-").replace("-", "_"), None) for flag in flags.values()]
+    if args.config is None or any(given):
+        keys = {name: flag if value or args.config is None else f"{flag} (or {section}.{name} in the config)"
+                for (name, flag), value in zip(flags.items(), given, strict=True)}
+        return "argument", keys
+    return str(args.config), {name: f"{section}.{name}" for name in flags}
+
+
+def open_telemetry(
+    cfg: RunConfig, backend: Backend, inline: list[Sink], args: argparse.Namespace
+) -> ZenohTelemetry | None:
+    """The run's Zenoh telemetry when enabled (Zenoh is imported only then), fed the sim truth
+    by the run's `TruthSink` if there is one. A bad endpoint is a `ConfigError` naming the flag."""
+    if not cfg.telemetry.enabled:
+        return None
+    from shs_runtime.telemetry.zenoh_sink import ZenohTelemetry
+
+    source, keys = error_keys(TELEMETRY_FLAGS, "telemetry", args)
+    truth = next((s for s in inline if isinstance(s, TruthSink)), None)
+    lockstep = isinstance(backend, LockstepBackend) and backend.capabilities.supports_lockstep  # the runner's rule
+    return ZenohTelemetry(cfg.telemetry, truth=truth, source=source, keys=keys, wall_clock=not lockstep)
 
 
 def make_backend(cfg: RunConfig) -> Backend:
@@ -183,9 +261,11 @@ def make_backend(cfg: RunConfig) -> Backend:
         from hal.g1.backend import G1Backend  # DDS is loaded only when asked for
 
         return G1Backend(cfg.g1)
-    raise NotAvailableError(
-        f"backend '{cfg.backend}' is not available yet in this build; available now: sim, g1"
-    )
+    if cfg.backend == "replay":
+        if cfg.recording is None:
+            raise ConfigError("--backend replay needs --recording FILE", source="argument", key="--recording")
+        return ReplayBackend(cfg.recording)
+    raise NotAvailableError(f"backend '{cfg.backend}' is not available; available: {', '.join(BACKENDS)}")
 
 
 def make_controller(cfg: RunConfig) -> tuple[Controller | None, TaskFn | None]:
@@ -326,10 +406,19 @@ class EventPrinter:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    telemetry = recorder = None
     try:
         if args.summary_json is not None:
             check_output_path(args.summary_json, "--summary-json")
         cfg = resolve_config(args)
+        plan = None
+        if cfg.backend == "replay":
+            plan = plan_replay(cfg, args)
+            cfg = plan.config  # backend: the recorded run's, so the controller is built as it was
+        elif cfg.recording is not None:
+            raise ConfigError("--recording is read by the replay backend only", source="argument",
+                              key="--recording", expected="--backend replay")
+        record_path = recording_path(cfg.record) if cfg.record is not None else None
         job = None
         if cfg.controller == "bracing" and cfg.backend != "sim":
             if args.controller is not None:
@@ -340,24 +429,49 @@ def main(argv: list[str] | None = None) -> int:
             from shs_runtime.eval.experiments import MainJob
 
             job = MainJob()
-            cfg = replace(cfg, sim=job.sim_config(cfg.sim), duration=cfg.duration if args.duration else job.duration)
+            keep = args.duration or plan is not None  # a replay lasts as long as its recording
+            cfg = replace(cfg, sim=job.sim_config(cfg.sim), duration=cfg.duration if keep else job.duration)
         controller, task = (job.controller, job.task) if job is not None else make_controller(cfg)
-        backend = make_backend(cfg)
+        backend = plan.backend if plan is not None else make_backend(cfg)
+        sinks: list[Sink] = [] if args.quiet else [EventPrinter()]
+        inline = evaluation_sinks(backend, cfg, job)
+        if record_path is not None:
+            info = run_info(cfg, backend, controller, region=job.region if job is not None else None)
+            recorder = McapRecorder(record_path, info)
+            sinks.append(recorder.async_sink(wall_clock=info.clock == "wall"))
+            for truth_sink in (s for s in inline if isinstance(s, TruthSink)):
+                truth_sink.listeners.append(recorder.add_truth)  # the truth channel, measured once
+        if plan is not None:
+            inline.append(ReplayCheck(plan.backend, plan.notes + controller_notes(plan, controller)))
+        telemetry = open_telemetry(cfg, backend, inline, args)  # before anything moves: a bad endpoint exits 2
+        if telemetry is not None:
+            sinks.append(telemetry.sink)
+            inline.append(telemetry.report)
+            if not args.quiet:
+                print(f"shs-run: telemetry on {', '.join(cfg.telemetry.endpoints or cfg.telemetry.connect)}: "
+                      f"subscribe to {cfg.telemetry.key_prefix}/**", flush=True)
         runner = Runner(backend, controller=controller, task=task, config=cfg.runner,
-                        working_side=cfg.sim.scene.working_side,
-                        sinks=[] if args.quiet else [EventPrinter()],
-                        inline_sinks=evaluation_sinks(backend, cfg, job))
+                        working_side=cfg.sim.scene.working_side, sinks=sinks, inline_sinks=inline)
+        if plan is not None:
+            plan.backend.on_end = runner.request_stop  # the end of the recording ends the run
+            plan.backend.on_operator = repeat_operator(runner)  # e-stops, resets: at their ticks
         viewer = None
         if cfg.viewer:
             assert isinstance(backend, SimBackend)
             backend.open()
             viewer = SimViewer(backend)
-        summary = _run_with_estops(runner, cfg, quiet=args.quiet)
+        summary = _run_with_estops(runner, cfg, quiet=args.quiet, keys=error_keys(ESTOP_FLAGS, "estop.zenoh", args))
         if viewer is not None:
             viewer.close()
     except ShsError as exc:
+        if telemetry is not None:
+            telemetry.close()  # the run never started (the runner closes it after a run)
+        if recorder is not None:
+            recorder.discard_if_empty()
         print(f"shs-run: error: {exc}", file=sys.stderr)
         return 2
+    if recorder is not None:
+        summary.sinks["recorder"] = {**summary.sinks.get("recorder", {}), **recorder.stats()}
     g1_frames = getattr(backend, "frames", None)  # the G1 backend's CRC / tick drop counts
     if g1_frames is not None:
         summary.safety.setdefault("frames", {})["backend"] = g1_frames.as_dict()
@@ -374,6 +488,14 @@ def main(argv: list[str] | None = None) -> int:
             print("  g1 frames    " + ", ".join(f"{k} {v}" for k, v in g1_frames.as_dict().items()))
         if job is not None and summary.task:
             print(job.format(summary.task))
+        if telemetry is not None:
+            from shs_runtime.telemetry.zenoh_sink import format_stats
+
+            print(format_stats(summary.sinks.get("telemetry", {})))
+        if recorder is not None:
+            print(format_recording(summary.sinks["recorder"]))
+        if summary.replay:
+            print("\n".join(format_replay(summary.replay)))
     failed = summary.fell or bool(summary.faults) or summary.error is not None
     return 1 if failed else 0
 
@@ -390,8 +512,11 @@ def check_output_path(path: Path, key: str) -> None:
             break
 
 
-def _run_with_estops(runner: Runner, cfg: RunConfig, *, quiet: bool) -> RunSummary:
-    """Run with the keyboard (on a terminal) and the Zenoh e-stop (when enabled) attached."""
+def _run_with_estops(
+    runner: Runner, cfg: RunConfig, *, quiet: bool, keys: tuple[str, dict[str, str]] = ("argument", {})
+) -> RunSummary:
+    """Run with the keyboard (on a terminal) and the Zenoh e-stop (when enabled) attached; `keys`
+    (source, field -> name) names a bad e-stop endpoint in the error."""
     keyboard = zenoh_estop = None
     if cfg.estop.keyboard:
         keyboard = KeyboardEStop(runner.estop, on_reset=runner.request_reset, on_quit=runner.request_stop)
@@ -400,7 +525,7 @@ def _run_with_estops(runner: Runner, cfg: RunConfig, *, quiet: bool) -> RunSumma
     try:
         if cfg.estop.zenoh.enabled:
             zenoh_estop = ZenohEStop(runner.estop, cfg.estop.zenoh)
-            zenoh_estop.start()
+            zenoh_estop.start(source=keys[0], keys=keys[1])
         attach = getattr(runner.backend, "attach_estop", None)  # the G1 remote's e-stop buttons
         if attach is not None:
             attach(runner.estop.trigger)

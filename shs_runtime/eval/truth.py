@@ -14,6 +14,7 @@ Whoever knows the backend is the sim constructs it and passes it to the runner i
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,6 +23,7 @@ from numpy.typing import NDArray
 
 from hal.schema import Annotated, Range, check_declared
 from hal.sim.backend import SimBackend
+from hal.sim.truth import SimTruth
 from shs_runtime.runner import RunSummary
 from shs_runtime.sinks import TickRecord
 
@@ -66,11 +68,17 @@ class TruthSink:
         self.max_foot_slip = 0.0
         """Largest horizontal displacement of either sole from its first sample [m]."""
         self._feet0: FloatArray | None = None
+        self.listeners: list[Callable[[int, float, SimTruth], None]] = []
+        """Also given every sample `(tick, t, truth)`, in the loop (e.g. the telemetry's `truth`
+        channel, so the truth is measured once): a listener only hands the sample over, it never
+        blocks or raises."""
 
     def publish(self, record: TickRecord) -> None:
         if record.tick % self.config.every_ticks:
             return
         truth = self.backend.truth
+        for listener in self.listeners:
+            listener(record.tick, record.t, truth)
         self.pelvis_height.append(float(truth.base_pos[2]))
         feet = np.concatenate([truth.foot_pos["left"][:2], truth.foot_pos["right"][:2]])
         if self._feet0 is None:

@@ -7,12 +7,12 @@ the same messages for the same records.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
-from hal.record.schema import encode_command, encode_state, plain
+from hal.record.schema import encode_command, encode_state, encode_targets, encode_task, plain
 from hal.sim.truth import SimTruth
-from shs_runtime.sinks import TickRecord
+from shs_runtime.sinks import ControlSample, TickRecord
 
 SLOW_EVERY_TICKS = 20
 """The 10 Hz channels (timing, truth, the safety heartbeat) go out every this many PD ticks."""
@@ -30,6 +30,8 @@ class RecordEncoder:
         yield "state", encode_state(tick, t, record.state, record.frame_ok)
         if record.command is not None:
             yield "command", encode_command(tick, t, record.mode, record.command)
+        if record.control is not None:
+            yield "control", encode_control(tick, t, record.control, record.extras)
         slow = tick % self.slow_every == 0
         safety = (record.mode, record.safety_level, record.derate)
         if record.events or safety != self._last_safety or slow:
@@ -46,6 +48,20 @@ class RecordEncoder:
             yield "timing", {"tick": tick, "t": t, "compute_us": record.compute_s * 1e6}
             if truth is not None:
                 yield "truth", encode_truth(tick, t, truth)
+
+
+def encode_control(tick: int, t: float, control: ControlSample, extras: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The `control` message of a tick where a controller produced new targets."""
+    task = control.task
+    return {
+        "tick": tick,
+        "t": t,
+        "controller": control.controller,
+        "submitted_tick": control.submitted_tick,
+        "task": None if task is None else encode_task(task.t, task.p_hand_H, task.force, task.normal_H),
+        "targets": encode_targets(control.targets),
+        "extras": None if extras is None else plain(extras),
+    }
 
 
 def encode_truth(tick: int, t: float, truth: SimTruth) -> dict[str, Any]:

@@ -96,6 +96,11 @@ CASES: list[tuple[str, object, str | None]] = [
     ("viewer-int", Set("viewer", 1), "viewer"),
     ("keyboard-string", Set("estop.keyboard", "yes"), "estop.keyboard"),
     ("zenoh-key-empty", Set("estop.zenoh.key", ""), "estop.zenoh.key"),
+    ("zenoh-listen-not-tcp", Set("estop.zenoh.listen", ["udp/127.0.0.1:7448"]), "estop.zenoh.listen[0]"),
+    ("telemetry-endpoint-no-port", Set("telemetry.endpoints", ["tcp/127.0.0.1"]), "telemetry.endpoints[0]"),
+    ("telemetry-endpoints-empty", Set("telemetry.endpoints", []), "telemetry.endpoints"),
+    ("telemetry-robot-id-wildcard", Set("telemetry.robot_id", "*"), "telemetry.robot_id"),
+    ("telemetry-decimation-zero", Set("telemetry.state_every_ticks", 0), "telemetry.state_every_ticks"),
     ("interface-5000-chars", Set("g1.network_interface", "e" * 5000), "g1.network_interface"),
     # the G1 section
     ("g1-domain-300", Set("g1.domain_id", 300), "g1.domain_id"),

@@ -162,20 +162,26 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _publisher(port: int):  # type: ignore[no-untyped-def]
+def _session(*, connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), multicast: bool = False):  # type: ignore[no-untyped-def]
+    """A Zenoh peer of the test (an e-stop button, or someone who should not reach the robot)."""
     import zenoh
 
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps("peer"))
-    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    c.insert_json5("listen/endpoints", json.dumps([]))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(c)
+    doc = {
+        "mode": "peer",
+        "connect": {"endpoints": list(connect)},
+        "listen": {"endpoints": list(listen)},
+        "scouting": {"multicast": {"enabled": multicast}, "gossip": {"enabled": multicast}},
+    }
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(doc)))
+
+
+def _publisher(port: int):  # type: ignore[no-untyped-def]
+    return _session(connect=(f"tcp/127.0.0.1:{port}",))
 
 
 def test_zenoh_control_message_damps_within_one_tick():
     port = _free_port()
-    cfg = ZenohEStopConfig(enabled=True, listen=(f"tcp/127.0.0.1:{port}",), multicast_scouting=False)
+    cfg = ZenohEStopConfig(enabled=True, listen=(f"tcp/127.0.0.1:{port}",))
     pub = None
     listener: dict[str, ZenohEStop] = {}
     sent_at: list[int] = []
@@ -210,8 +216,125 @@ def test_zenoh_control_message_damps_within_one_tick():
     assert e.tick == 121 and "zenoh shs/control/estop: estop from test" in e.reason
 
 
-def test_zenoh_estop_is_off_by_default():
+def test_zenoh_estop_is_off_by_default_and_listens_on_loopback_only_when_on():
     assert ZenohEStopConfig().enabled is False
+    doc = ZenohEStopConfig(enabled=True).session_config()
+    assert doc["listen"] == {"endpoints": ["tcp/127.0.0.1:7448"]} and doc["connect"] == {"endpoints": []}
+    assert doc["scouting"] == {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
+    assert doc["adminspace"]["enabled"] is False and doc["mode"] == "peer"
+
+
+def _flood(session, key: str, seconds: float) -> None:  # type: ignore[no-untyped-def]
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        session.put(key, "estop from the wrong place")
+        time.sleep(0.01)
+
+
+def test_zenoh_estop_is_reached_only_through_its_configured_endpoint():
+    """A peer listening or connecting elsewhere, and a peer that discovers by multicast, do not
+    reach it; a peer connected to its endpoint does (the same messages, the same key)."""
+    port, other = _free_port(), _free_port()
+    estop = EStop()
+    z = ZenohEStop(estop, ZenohEStopConfig(enabled=True, listen=(f"tcp/127.0.0.1:{port}",)))
+    z.start()
+    peers = [
+        _session(listen=(f"tcp/127.0.0.1:{other}",)),  # on another port
+        _session(connect=(f"tcp/127.0.0.1:{other}",)),  # connected to that other port
+        _session(listen=("tcp/127.0.0.1:0",), multicast=True),  # looks for peers by multicast
+    ]
+    try:
+        for p in peers:
+            _flood(p, z.config.key, 0.4)
+        assert z.received == 0 and not estop.engaged
+        right = _publisher(port)
+        peers.append(right)
+        for _ in range(200):
+            right.put(z.config.key, "estop")
+            if estop.engaged:
+                break
+            time.sleep(0.01)
+        assert estop.engaged and z.received >= 1 and estop.sources == ["zenoh shs/control/estop: estop"]
+    finally:
+        for p in peers:
+            p.close()
+        z.close()
+
+
+def test_multicast_discovery_works_here_so_the_test_above_means_something():
+    """Control: two multicast-scouting peers on this machine do find each other."""
+    a = _session(listen=("tcp/127.0.0.1:0",), multicast=True)
+    b = _session(listen=("tcp/127.0.0.1:0",), multicast=True)
+    got: list[int] = []
+    sub = a.declare_subscriber("shs/test/multicast", lambda sample: got.append(1))
+    try:
+        for _ in range(100):
+            b.put("shs/test/multicast", "x")
+            if got:
+                break
+            time.sleep(0.05)
+        if not got:
+            pytest.skip("multicast scouting does not work on this machine: the multicast case is vacuous here")
+    finally:
+        sub.undeclare()
+        a.close()
+        b.close()
+
+
+def test_a_flood_of_estops_keeps_one_source_entry():
+    port = _free_port()
+    estop = EStop()
+    z = ZenohEStop(estop, ZenohEStopConfig(enabled=True, listen=(f"tcp/127.0.0.1:{port}",)))
+    z.start()
+    pub = _publisher(port)
+    try:
+        for _ in range(300):
+            pub.put(z.config.key, b"\xff\xfe")  # binary: still an e-stop
+            time.sleep(0.001)
+        for _ in range(200):
+            if z.received >= 50:
+                break
+            time.sleep(0.01)
+    finally:
+        pub.close()
+        z.close()
+    assert estop.engaged and z.received >= 50 and len(estop.sources) == 1
+
+
+@pytest.mark.parametrize(
+    ("fields", "key"),
+    [
+        ({"key": "shs/**"}, "key"),
+        ({"key": "shs/*/estop"}, "key"),
+        ({"key": "shs//estop"}, "key"),
+        ({"key": "/"}, "key"),
+        ({"listen": ("udp/127.0.0.1:7448",)}, "listen[0]"),
+        ({"listen": ("tcp/127.0.0.1",)}, "listen[0]"),
+        ({"listen": ("tcp/127.0.0.1:7448", "tcp/127.0.0.1:7448")}, "listen[1]"),
+        ({"connect": ("tcp/300.1.1.1:7447",)}, "connect[0]"),
+        ({"listen": ()}, "listen"),
+        ({"mode": "client", "connect": ("tcp/127.0.0.1:7447",)}, "listen"),  # a client does not listen
+    ],
+)
+def test_zenoh_estop_config_refusals_name_the_key(fields, key):
+    from hal.errors import ConfigError
+
+    with pytest.raises(ConfigError) as exc:
+        ZenohEStopConfig(enabled=True, **fields).validate("estop.yaml")
+    assert exc.value.key == key
+
+
+def test_zenoh_estop_on_a_port_in_use_is_a_config_error_naming_the_key():
+    from hal.errors import ConfigError
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
+        z = ZenohEStop(EStop(), ZenohEStopConfig(enabled=True, listen=(endpoint,)))
+        with pytest.raises(ConfigError) as exc:
+            z.start(keys={"listen": "--zenoh-listen"})
+    assert exc.value.key == "--zenoh-listen[0]" and "in use" in exc.value.message and z._session is None
 
 
 @pytest.mark.slow

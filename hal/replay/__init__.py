@@ -1,0 +1,1 @@
+"""The replay backend: a recording's states through the real runner, in lockstep."""
