@@ -11,7 +11,8 @@ encoded and published.
 Reported:
 - the loop's compute per tick (read -> write -> sink publish, the runner's own `tick_compute`),
   p50 / p99 off and on, and the added p99 (target <= 30 us); the loop-side telemetry call alone
-  (`AsyncSink.publish` of the record); the wake-up lateness after each deadline (a publisher
+  (the queue's `publish`: a `PacedAsyncSink` on this wall clock, an `AsyncSink` woken by every
+  record with `--woken`); the wake-up lateness after each deadline (a publisher
   thread holding the GIL shows here, not in the compute);
 - drops at 200 Hz (target 0): records dropped by the queue, truth samples dropped, and state
   ticks the subscriber never got;
@@ -19,10 +20,11 @@ Reported:
   it has 5 ms;
 - latency of the `state` messages to the loopback subscriber, p50 / p99 / max (target p99 <=
   2 ms): from `put` on the publisher thread to the subscriber's callback, and from the loop's
-  hand-over (`AsyncSink.publish`) to the callback. Both processes stamp CLOCK_MONOTONIC.
+  hand-over to the callback. Both processes stamp CLOCK_MONOTONIC.
 
     python tools/bench_telemetry.py --seconds 10 --rounds 3
     python tools/bench_telemetry.py --seconds 10 --rounds 3 --express   # one batch per message
+    python tools/bench_telemetry.py --seconds 10 --rounds 3 --woken     # the worker woken per record
 """
 
 from __future__ import annotations
@@ -304,7 +306,7 @@ def report(res: dict[str, Any]) -> str:
             f"on p50 {on['compute_p50_us']:.0f} us  p99 {on['compute_p99_us']:.0f} us   "
             f"added p50 {res['added_compute_p50_us']:+.1f} us  "
             f"p99 {res['added_compute_p99_us']:+.1f} us (target <= 30)",
-            f"  loop hand-over AsyncSink.publish p50 {on['loop_call_p50_us']:.1f} us  "
+            f"  loop hand-over queue.publish p50 {on['loop_call_p50_us']:.1f} us  "
             f"p99 {on['loop_call_p99_us']:.1f} us",
             f"  wake lateness  p99 off {off['wake_p99_us']:.0f} us  on {on['wake_p99_us']:.0f} us; "
             f"overruns off {off['overruns']:.0f}  on {on['overruns']:.0f} (median per round)",
