@@ -94,6 +94,9 @@ class AsyncSink:
 
     def publish(self, record: TickRecord) -> None:
         """Enqueue without blocking (the lock is only held for an append)."""
+        self._enqueue(record, wake=True)
+
+    def _enqueue(self, record: TickRecord, *, wake: bool) -> None:
         if self._closed or self.error is not None:
             self.dropped += 1
             return
@@ -102,7 +105,8 @@ class AsyncSink:
                 self._queue.popleft()
                 self.dropped += 1
             self._queue.append(record)
-            self._cv.notify()
+            if wake:
+                self._cv.notify()
 
     def _run(self) -> None:
         while True:
@@ -204,14 +208,7 @@ class PacedAsyncSink(AsyncSink):
 
     def publish(self, record: TickRecord) -> None:
         """Enqueue without blocking or waking anything (an append under the lock)."""
-        if self._closed or self.error is not None:
-            self.dropped += 1
-            return
-        with self._cv:
-            if len(self._queue) >= self._maxlen:
-                self._queue.popleft()
-                self.dropped += 1
-            self._queue.append(record)
+        self._enqueue(record, wake=False)
         self._last_ns = time.perf_counter_ns()
 
     def _wait_ns(self) -> int:
