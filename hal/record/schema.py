@@ -33,7 +33,7 @@ import orjson
 
 from hal.errors import ConfigError
 from hal.robot.description import NUM_JOINTS
-from hal.types import JointCommand, JointTargets, RobotState, Wrench
+from hal.types import JOINT_ARRAYS, JointCommand, JointTargets, RobotState, Wrench
 
 SCHEMA_NAME = "shs.telemetry"
 SCHEMA_VERSION = 1
@@ -347,26 +347,23 @@ def encode_command(tick: int, t: float, mode: str, command: JointCommand) -> dic
         "tick": tick,
         "t": t,
         "mode": mode,
-        "q": command.q.tolist(),
-        "dq": command.dq.tolist(),
-        "kp": command.kp.tolist(),
-        "kd": command.kd.tolist(),
-        "tau_ff": command.tau_ff.tolist(),
+        **_joint_arrays(command),
         "enable": command.enable.tolist(),
     }
+
+
+def _joint_arrays(obj: JointCommand | JointTargets) -> dict[str, list[float]]:
+    return {name: getattr(obj, name).tolist() for name in JOINT_ARRAYS}
+
+
+def _joint_arrays_from(msg: Mapping[str, Any]) -> dict[str, Any]:
+    return {name: np.array(msg[name], dtype=np.float64) for name in JOINT_ARRAYS}
 
 
 def decode_command(msg: Mapping[str, Any], source: str = "<message>") -> JointCommand:
     """The `JointCommand` of a `command` message (bit-identical to the one encoded)."""
     try:
-        return JointCommand(
-            q=np.array(msg["q"], dtype=np.float64),
-            dq=np.array(msg["dq"], dtype=np.float64),
-            kp=np.array(msg["kp"], dtype=np.float64),
-            kd=np.array(msg["kd"], dtype=np.float64),
-            tau_ff=np.array(msg["tau_ff"], dtype=np.float64),
-            enable=np.array(msg["enable"], dtype=bool),
-        )
+        return JointCommand(**_joint_arrays_from(msg), enable=np.array(msg["enable"], dtype=bool))
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"malformed command message: {exc!r}", source=source, key="command") from exc
 
@@ -385,32 +382,18 @@ def plain(value: Any) -> Any:
         return {str(k): plain(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [plain(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return value  # json writes NaN / Infinity; readers of this schema accept them
-    return value
+    return value  # NaN / Infinity included: the schema's readers accept them
 
 
 def encode_targets(targets: JointTargets) -> dict[str, list[float]]:
     """Joint targets as the `targets` object of a `control` message."""
-    return {
-        "q": targets.q.tolist(),
-        "dq": targets.dq.tolist(),
-        "kp": targets.kp.tolist(),
-        "kd": targets.kd.tolist(),
-        "tau_ff": targets.tau_ff.tolist(),
-    }
+    return _joint_arrays(targets)
 
 
 def decode_targets(obj: Mapping[str, Any], source: str = "<message>") -> JointTargets:
     """The `JointTargets` of a `targets` object (bit-identical to the one encoded)."""
     try:
-        return JointTargets(
-            q=np.array(obj["q"], dtype=np.float64),
-            dq=np.array(obj["dq"], dtype=np.float64),
-            kp=np.array(obj["kp"], dtype=np.float64),
-            kd=np.array(obj["kd"], dtype=np.float64),
-            tau_ff=np.array(obj["tau_ff"], dtype=np.float64),
-        )
+        return JointTargets(**_joint_arrays_from(obj))
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"malformed targets: {exc!r}", source=source, key="control.targets") from exc
 
