@@ -257,6 +257,8 @@ class Runner:
         self.task = task
         self._sinks = [s if isinstance(s, AsyncSink) else AsyncSink(s) for s in sinks]
         self._inline = list(inline_sinks)
+        if not (self._sinks or self._inline):
+            self._telemetry = None  # nobody receives records: don't copy the controller's extras
         self.pd = PdLayer(self.desc, cfg)
         self.kin = RobotKinematics.build(self.desc)
         self.working_side = working_side
