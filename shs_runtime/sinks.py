@@ -116,12 +116,18 @@ class AsyncSink:
                 if not self._queue and self._closed:
                     return
                 record = self._queue.popleft()
-            try:
-                self.sink.publish(record)
-                self.delivered += 1
-            except Exception as exc:  # a broken sink is reported, it never stops the loop
-                self.error = exc
+            if not self._deliver(record):
                 return
+
+    def _deliver(self, record: TickRecord) -> bool:
+        """Hand one record to the sink; False (and `error` set) once the sink has failed."""
+        try:
+            self.sink.publish(record)
+        except Exception as exc:  # a broken sink is reported, it never stops the loop
+            self.error = exc
+            return False
+        self.delivered += 1
+        return True
 
     def close(self, timeout: float = 5.0, stall: float = 0.5) -> None:
         """Deliver what is queued, then close the sink.
@@ -236,11 +242,7 @@ class PacedAsyncSink(AsyncSink):
                 continue
             with self._cv:
                 record = self._queue.popleft()
-            try:
-                self.sink.publish(record)
-                self.delivered += 1
-            except Exception as exc:  # a broken sink is reported, it never stops the loop
-                self.error = exc
+            if not self._deliver(record):
                 return
 
 

@@ -31,6 +31,7 @@ from shs_runtime.trso.support import (
     SupportConfiguration,
     Vec3,
     Vec18,
+    check_k_star_names,
 )
 
 FloatArray = NDArray[np.float64]
@@ -98,14 +99,7 @@ class GenericFile:
     d_med_summary: DMedSummaryFile | None = None
 
     def validate(self, source: str) -> None:
-        require(
-            self.k_star_names == K_STAR_NAMES,
-            "k* entries in another order",
-            source=source,
-            key="k_star_names",
-            expected=list(K_STAR_NAMES),
-            found=list(self.k_star_names),
-        )
+        check_k_star_names(self.k_star_names, source)
         require(
             self.size == len(self.d_med),
             "size differs from the number of d_med entries",

@@ -238,6 +238,18 @@ class SupportHeader:
     violations: Annotated[tuple[Violation, ...], MaxLen(64)]
 
 
+def check_k_star_names(names: tuple[str, ...], source: str) -> None:
+    """A file's k* entries must be in the runtime's order (`K_STAR_NAMES`)."""
+    require(
+        names == K_STAR_NAMES,
+        "k* entries in another order",
+        source=source,
+        key="k_star_names",
+        expected=list(K_STAR_NAMES),
+        found=list(names),
+    )
+
+
 @dataclass(frozen=True, kw_only=True)
 class RegionRefFile:
     """`region`: the region the configuration was solved for."""
@@ -391,14 +403,7 @@ class SupportConfigurationFile:
             expected=desc.joint_names[wrong[0]] if wrong else None,
             found=self.joint_names[wrong[0]] if wrong else None,
         )
-        require(
-            self.k_star_names == K_STAR_NAMES,
-            "k* entries in another order",
-            source=source,
-            key="k_star_names",
-            expected=list(K_STAR_NAMES),
-            found=list(self.k_star_names),
-        )
+        check_k_star_names(self.k_star_names, source)
         require(bool(self.samples), "no samples", source=source, key="samples", expected="at least one sample")
         for i, smp in enumerate(self.samples):
             require(
