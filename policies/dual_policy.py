@@ -46,7 +46,7 @@ KeypointCoord = Annotated[float, Range(-5.0, 5.0)]
 """A WBKR keypoint coordinate in {H} [m] (the robot is within a few metres of the {H} origin)."""
 
 
-DEFAULT_SCENE_CALIBRATION = SurfaceCalibration(support=SurfacePlane(normal_H=(-1.0, 0.0, 0.0), distance=0.5))
+DEFAULT_SCENE_CALIBRATION = SurfaceCalibration(support_surface=SurfacePlane(normal_H=(-1.0, 0.0, 0.0), distance_m=0.5))
 """The default sim scene's support panel seen from the start pose (tests and the sim only)."""
 
 

@@ -74,7 +74,8 @@ def surface_calibration(
         raise ConfigError("the robot is behind the support surface", key="support_surface",
                           expected="the {H} origin on the normal's side", found=d)
     n_H = heading.vector_to_H(n)
-    return SurfaceCalibration(support=SurfacePlane(normal_H=(float(n_H[0]), float(n_H[1]), float(n_H[2])), distance=d))
+    plane = SurfacePlane(normal_H=(float(n_H[0]), float(n_H[1]), float(n_H[2])), distance_m=d)
+    return SurfaceCalibration(support_surface=plane)
 
 
 def surface_target(

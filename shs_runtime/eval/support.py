@@ -239,8 +239,8 @@ def surface_calibration(region: TaskRegion, foot_midpoint: tuple[float, float]) 
     n_t = np.asarray(region.task.normal, dtype=float)
     n_s = np.asarray(region.support.normal, dtype=float)
     return SurfaceCalibration(
-        task=SurfacePlane(normal_H=_vec3(n_t), distance=float(-(n_t @ (region.task.centre - off)))),
-        support=SurfacePlane(normal_H=_vec3(n_s), distance=float(-(n_s @ (region.support.centre - off)))),
+        task_surface=SurfacePlane(normal_H=_vec3(n_t), distance_m=float(-(n_t @ (region.task.centre - off)))),
+        support_surface=SurfacePlane(normal_H=_vec3(n_s), distance_m=float(-(n_s @ (region.support.centre - off)))),
     )
 
 

@@ -91,7 +91,7 @@ def test_reset_zeroes_previous_action_and_latches_heading(tmp_path, desc):
 def test_observation_slices_at_activation(tmp_path, desc, kin):
     path = constant_bundle(tmp_path / "b", np.zeros(7), np.zeros(22))
     sup = SupportReference(base_quat_wxyz=(math.cos(0.1), 0.0, math.sin(0.1), 0.0))  # 0.2 rad lean
-    cal = SurfaceCalibration(support=SurfacePlane(normal_H=(-1.0, 0.0, 0.0), distance=0.42))
+    cal = SurfaceCalibration(support_surface=SurfacePlane(normal_H=(-1.0, 0.0, 0.0), distance_m=0.42))
     cfg = DualPolicyConfig(calibration=cal, support=sup)
     c = DualPolicyController(load_bundle(path), cfg)
     st = _state(desc, yaw=0.5)
@@ -170,8 +170,8 @@ def test_policy_for_scene_builds_task_and_calibration(synthetic_bundle):
     np.testing.assert_allclose(task.p_hand_H, (0.5, 0.2, 1.0), atol=1e-12)  # ahead, to the right
     np.testing.assert_allclose(task.normal_H, (-1.0, 0.0, 0.0), atol=1e-12)
     cal = c.config.calibration
-    assert cal.support.distance == pytest.approx(0.5)
-    np.testing.assert_allclose(cal.support.normal_H, (-1.0, 0.0, 0.0), atol=1e-12)
+    assert cal.support_surface.distance == pytest.approx(0.5)
+    np.testing.assert_allclose(cal.support_surface.normal_H, (-1.0, 0.0, 0.0), atol=1e-12)
     cmd = task(1.0)
     assert cmd.force == 15.0 and cmd.t == 1.0
     behind = SceneSurfaces(

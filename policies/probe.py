@@ -1,0 +1,722 @@
+"""The surface probe: the controller that measures where the task and support surfaces are.
+
+It runs behind the same supervisor and PD layer as every other controller. From HOLD, for each
+surface (the task surface with the working hand, the support surface with the supporting
+hand):
+
+    POSTURE  standing -> a bow whose probing hand is in front of the expected surface, the
+             centre of mass still over the feet (solved offline, once, from the expected plane)
+    per touch point (a centre, four corners, the centre again for the repeatability):
+      MOVE      the hand to the point's start, `start_gap` in front of the expected plane
+      TARE      hold still: the force estimate's bias is taken here
+      APPROACH  along the expected normal at `approach_speed`, up to `search_beyond` past the
+                expected plane; contact when the normal force estimate reaches `contact_force`
+      DWELL     hold: the contact-sphere centre (FK from the encoders and IMU) is averaged
+      RETRACT   back to the start gap
+    RETURN   back to the standing pose; then the plane is fitted (`calibration.fit`)
+
+Contact force is estimated from the joints: the probing arm's torque residual against the
+rigid-body gravity model, mapped to a force at the hand (least squares through the arm's
+Jacobian); the wrist F/T, when the state has one on this hand, measures it directly and the two
+are cross-checked (a joint force the F/T does not see is a contact elsewhere on the arm).
+
+It aborts (retract, return to standing, nothing to store) on: no contact within the search
+range, more than `force_limit` at any time, a force while moving or not at the hand, a foot
+that slipped, or the operator's abort. The supervisor's verdicts act through the runner.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from calibration.fit import FitLimits, PlaneFit, Touch, fit_plane
+from calibration.surfaces import Stance
+from hal.mathutil import smoothstep
+from hal.robot.description import RobotDescription, Side, default_description, other_side, quat_to_matrix
+from hal.robot.pinocchio_model import RobotKinematics
+from hal.robot.statics import solve_standing_statics
+from hal.schema import Range, check_declared, require
+from hal.types import JointTargets, RobotState
+from policies.bracing import add_tip_frames, make_arm, place_flat, solve_arm_ik, state_in_H
+from policies.controller import ControllerContext, TaskCommand, check_working_side
+from policies.hold import GainScale
+from policies.wbkr import yaw_of
+
+FloatArray = NDArray[np.float64]
+Which = Literal["task", "support"]
+HCoord = Annotated[float, Range(-5.0, 5.0)]
+Direction = Annotated[float, Range(-1.0, 1.0)]
+Length = Annotated[float, Range(0.0, 0.3, lo_open=True)]
+"""A probing distance [m]."""
+Seconds = Annotated[float, Range(0.0, 30.0, lo_open=True)]
+Newtons = Annotated[float, Range(0.0, 100.0, lo_open=True)]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExpectedSurface:
+    """Where the operator expects a surface, in {H}: the search starts from it.
+
+    The probe needs only a rough idea: the surface may be anywhere from `start_gap` in front
+    of this plane to `search_beyond` behind it, tilted up to the fit's normal limit.
+    """
+
+    normal_H: tuple[Direction, Direction, Direction] = (-1.0, 0.0, 0.0)
+    """Expected outward unit normal (towards the robot)."""
+    distance_m: Annotated[float, Range(0.1, 2.0)] = 0.65
+    """Expected distance from the {H} origin (the foot midpoint) [m]."""
+    centre_H: tuple[HCoord, HCoord, HCoord] = (0.65, -0.17, 1.0)
+    """Where on the surface to touch (projected onto the expected plane) [m]."""
+    pattern_m: Length = 0.04
+    """Half-size of the square of touch points around the centre [m]."""
+
+    def validate(self, source: str) -> None:
+        check_declared(self, source)
+        norm = float(np.linalg.norm(self.normal_H))
+        require(
+            abs(norm - 1.0) < 0.05,
+            "must be a unit vector",
+            source=source,
+            key="normal_H",
+            expected="|n| = 1",
+            found=self.normal_H,
+        )
+
+
+def _task_expected() -> ExpectedSurface:
+    # T1's task surface seen from T1's stance: the default set-up of shs-run.
+    return ExpectedSurface(centre_H=(0.65, -0.168, 1.0))
+
+
+def _support_expected() -> ExpectedSurface:
+    return ExpectedSurface(centre_H=(0.65, 0.282, 1.05))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProbeConfig:
+    """How the probe moves and what it accepts (lengths [m], speeds [m/s], forces [N], times [s])."""
+
+    task: ExpectedSurface = field(default_factory=_task_expected)
+    support: ExpectedSurface = field(default_factory=_support_expected)
+    start_gap: Length = 0.04
+    """Each approach starts this far in front of the expected plane."""
+    search_beyond: Length = 0.06
+    """...and gives up this far behind it (no contact: abort)."""
+    approach_speed: Annotated[float, Range(0.001, 0.1)] = 0.03
+    """Guarded approach speed along the normal."""
+    retract_speed: Annotated[float, Range(0.001, 0.2)] = 0.06
+    contact_force: Newtons = 4.0
+    """Normal force estimate at which a touch counts as contact."""
+    force_limit: Newtons = 15.0
+    """Never more than this: stop, retract, abort."""
+    unexpected_force: Newtons = 7.0
+    """A force this large while moving, or not explained by a push on the hand: abort."""
+    max_foot_slip: Annotated[float, Range(0.0, 0.1, lo_open=True)] = 0.005
+    """Change of the feet's relative position that counts as a slipped foot."""
+    dwell_admittance: Annotated[float, Range(0.0, 0.1)] = 0.004
+    """While in contact, the target moves this fast per newton of force error [m/(N s)]."""
+    tare: Seconds = 0.3
+    dwell: Seconds = 0.4
+    """Hold at contact; the position is averaged over its second half."""
+    t_posture: Seconds = 3.0
+    """Standing <-> probing posture."""
+    t_move: Seconds = 0.8
+    """Between touch points."""
+    force_filter_hz: Annotated[float, Range(0.1, 100.0)] = 15.0
+    lean: Annotated[float, Range(-0.1, 0.1)] = 0.03
+    """Centre of mass ahead of the foot midpoint in the probing posture [m]."""
+    legs_kp_scale: GainScale = 2.0
+    ankles_kp_scale: GainScale = 10.0
+    waist_kp_scale: GainScale = 4.0
+    arm_kp_scale: GainScale = 2.0
+    """Probing arm: moderately stiff (a stiffer arm presses harder for the same overshoot)."""
+    kd_scale: GainScale = 2.0
+    fit: FitLimits = field(default_factory=FitLimits)
+
+    def validate(self, source: str) -> None:
+        check_declared(self, source)
+        require(
+            self.force_limit > self.contact_force,
+            "the force limit must be above the contact force",
+            source=source,
+            key="force_limit",
+            expected=f"> {self.contact_force}",
+            found=self.force_limit,
+        )
+        self.task.validate(f"{source}: task")
+        self.support.validate(f"{source}: support")
+
+    def expected(self, which: Which) -> ExpectedSurface:
+        return self.task if which == "task" else self.support
+
+
+class Phase(enum.Enum):
+    POSTURE = "posture"
+    MOVE = "move"
+    TARE = "tare"
+    APPROACH = "approach"
+    DWELL = "dwell"
+    RETRACT = "retract"
+    RETURN = "return"
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class ProbeStatus:
+    """What the probe is doing now (for live readouts; replaced, never mutated)."""
+
+    surface: Which | None
+    phase: str
+    touch: int
+    """Touch number on this surface, from 1 (0 before the first)."""
+    touches: int
+    """Touches planned per surface."""
+    hand_H: tuple[float, float, float]
+    """Probing hand's contact-sphere centre, {H} [m]."""
+    force_n: float
+    """Normal contact force estimate [N]."""
+    gap_m: float
+    """Hand to the expected plane [m] (negative: behind it)."""
+    message: str = ""
+
+
+@dataclass
+class SurfaceResult:
+    """One surface's touches and fit."""
+
+    surface: Which
+    hand: Side
+    touches: list[Touch] = field(default_factory=list)
+    fit: PlaneFit | None = None
+    duration_s: float = 0.0
+    peak_force_n: float = 0.0
+
+
+@dataclass
+class ProbeResult:
+    """What the procedure measured (complete once `done`)."""
+
+    stance: Stance | None = None
+    surfaces: dict[str, SurfaceResult] = field(default_factory=dict)
+    aborted: str | None = None
+    """Why it stopped early (None: it ran to the end)."""
+    done: bool = False
+    peak_force_n: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        fits = [s.fit for s in self.surfaces.values()]
+        return self.done and self.aborted is None and bool(fits) and all(f is not None and f.ok for f in fits)
+
+    @property
+    def problems(self) -> list[str]:
+        out = [self.aborted] if self.aborted else []
+        for s in self.surfaces.values():
+            if s.fit is not None:
+                out += [f"{s.surface} surface: {p}" for p in s.fit.problems]
+        return out
+
+
+@dataclass
+class _Plan:
+    """One surface's probing plan, solved at construction."""
+
+    which: Which
+    side: Side
+    n: FloatArray
+    d: float
+    points: list[FloatArray]
+    """Touch points on the expected plane, {H}, in order (the centre first and last)."""
+    q_posture: FloatArray
+    """Whole-body probing posture [rad] (the arm at the first start point)."""
+
+
+class SurfaceProbe:
+    """The calibration procedure as a controller (see the module docstring)."""
+
+    name = "probe"
+
+    def __init__(
+        self,
+        surfaces: tuple[Which, ...] = ("task", "support"),
+        config: ProbeConfig | None = None,
+        *,
+        desc: RobotDescription | None = None,
+        working_side: Side = "right",
+    ) -> None:
+        self.cfg = config or ProbeConfig()
+        self.cfg.validate("ProbeConfig")
+        if not surfaces:
+            raise ValueError("nothing to probe")
+        self.desc = desc or default_description()
+        self.kin = RobotKinematics.build(self.desc)
+        self.tips = add_tip_frames(self.kin)
+        self.ik_data = self.kin.model.createData()
+        self.working_side: Side = working_side
+        self.arms = {s: make_arm(self.kin, s, self.tips[s].radius) for s in ("left", "right")}
+        self.pose = self.desc.keyframe_q("knees_bent_stand")
+        self.kp, self.kd = self._gains()
+        self.ft_id = self.kin.frame_id(f"{working_side}_wrist_ft")
+        self.plans = [self._plan(w) for w in surfaces]
+        self._lock = threading.Lock()
+        self.dt = 0.02
+        self._abort_request: str | None = None
+        self._reset_runtime(np.array(self.pose))
+
+    # -- set-up --------------------------------------------------------------------------
+    def _gains(self) -> tuple[FloatArray, FloatArray]:
+        c = self.cfg
+        scale = np.empty(len(self.desc.joint_names))
+        for i, n in enumerate(self.desc.joint_names):
+            if "ankle" in n:
+                scale[i] = c.ankles_kp_scale
+            elif "hip" in n or "knee" in n:
+                scale[i] = c.legs_kp_scale
+            elif n.startswith("waist"):
+                scale[i] = c.waist_kp_scale
+            else:
+                scale[i] = c.arm_kp_scale
+        return self.desc.reference_kp * scale, self.desc.reference_kd * np.sqrt(scale) * c.kd_scale
+
+    def side_of(self, which: Which) -> Side:
+        return self.working_side if which == "task" else other_side(self.working_side)
+
+    def _plan(self, which: Which) -> _Plan:
+        exp = self.cfg.expected(which)
+        n = np.asarray(exp.normal_H, dtype=float)
+        n = n / np.linalg.norm(n)
+        d = exp.distance_m
+        c = np.asarray(exp.centre_H, dtype=float)
+        c = c - (n @ c + d) * n  # onto the expected plane
+        u = np.cross(np.array([0.0, 0.0, 1.0]), n)
+        u = u / np.linalg.norm(u)
+        v = np.cross(n, u)
+        a = exp.pattern_m
+        corners = [c + a * (su * u + sv * v) for su, sv in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+        points = [c, *corners, c]
+        side = self.side_of(which)
+        arm = self.arms[side]
+        mid_gap = 0.5 * (self.cfg.start_gap - self.cfg.search_beyond)
+        q = self._solve_posture(arm, c + (arm.radius + mid_gap) * n, -n)
+        qp = place_flat(self.kin, q)
+        q[arm.idx] = self._ik(arm, qp, q[arm.idx], self._start(points[0], n, arm.radius), -n, iters=30)
+        return _Plan(which=which, side=side, n=n, d=d, points=points, q_posture=q)
+
+    def _start(self, p: FloatArray, n: FloatArray, radius: float) -> FloatArray:
+        """Sphere centre `start_gap` in front of surface point `p`."""
+        return np.asarray(p + (radius + self.cfg.start_gap) * n)
+
+    def _ik(  # noqa: PLR0917 - a private wrapper of solve_arm_ik
+        self, arm: Any, q_pin: FloatArray, q0: FloatArray, target: FloatArray, axis: FloatArray, iters: int = 2
+    ) -> FloatArray:
+        return solve_arm_ik(
+            self.kin,
+            self.ik_data,
+            arm,
+            q_pin=q_pin,
+            q_arm0=q0,
+            target=target,
+            axis=axis,
+            q_posture=self.pose[arm.idx],
+            iters=iters,
+        )
+
+    def _solve_posture(self, arm: Any, target: FloatArray, axis: FloatArray) -> FloatArray:
+        """Legs (symmetric), waist pitch and the probing arm: sphere at `target`, hand axis along
+        `axis`, the CoM `lean` ahead of the foot midpoint (feet flat, no support)."""
+        j = self.desc.joint_index
+        pairs = [(j(f"left_{n}"), j(f"right_{n}")) for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint")]
+        waist = j("waist_pitch_joint")
+        q0 = self.pose
+
+        def unpack(x: FloatArray) -> FloatArray:
+            q = q0.copy()
+            for k, (a, b) in enumerate(pairs):
+                q[a] = q[b] = x[k]
+            q[waist] = x[3]
+            q[arm.idx] = x[4:11]
+            return q
+
+        x0 = np.concatenate([[q0[a] for a, _ in pairs], [q0[waist]], q0[arm.idx]])
+        sel = [a for a, _ in pairs] + [waist] + list(arm.idx)
+        lo, hi = self.desc.q_lower[sel] + 0.05, self.desc.q_upper[sel] - 0.05
+
+        def residual(x: FloatArray) -> FloatArray:
+            q = unpack(x)
+            qp = place_flat(self.kin, q)
+            oMf = self.kin.data.oMf[arm.tip_id]
+            com = self.kin.com(qp)
+            return np.concatenate(
+                [
+                    10.0 * (oMf.translation - target),
+                    1.0 * (oMf.rotation @ arm.push_axis - axis),
+                    [10.0 * (com[0] - self.cfg.lean), 10.0 * com[1]],
+                    0.02 * (x - x0),
+                    [0.5 * (x[3] - x0[3])],  # bow at the hips: the waist pitch motor is small
+                ]
+            )
+
+        sol = least_squares(residual, np.clip(x0, lo + 1e-6, hi - 1e-6), bounds=(lo, hi), max_nfev=300)
+        return unpack(sol.x)
+
+    # -- runtime state -------------------------------------------------------------------
+    def _reset_runtime(self, q_start: FloatArray) -> None:
+        self.t = 0.0
+        self.yaw0 = 0.0
+        self.q_start = np.array(q_start)
+        self.plan_k = 0
+        self.point_k = 0
+        self.phase = Phase.POSTURE
+        self.phase_t0 = 0.0
+        self.q_arm: FloatArray | None = None
+        self.target: FloatArray | None = None
+        self.move_from: FloatArray | None = None
+        self.q_from = np.array(q_start)
+        self.bias = np.zeros(3)
+        self.bias_ft: FloatArray | None = None
+        self.tare_acc: list[tuple[FloatArray, FloatArray | None]] = []
+        self.approach_from = np.zeros(3)
+        self.retract_from = np.zeros(3)
+        self.contact_travel = 0.0
+        self.f_filt = np.zeros(3)
+        self.f_joint = np.zeros(3)
+        self.f_n = 0.0
+        self.unexplained = 0.0
+        self.dwell_acc: list[FloatArray] = []
+        self.touch_peak = 0.0
+        self.surface_t0 = 0.0
+        self.feet0: FloatArray | None = None
+        self.result = ProbeResult()
+        self._abort_request = None
+        self._status = ProbeStatus(None, Phase.POSTURE.value, 0, self.touches_per_surface, (0.0, 0.0, 0.0), 0.0, 0.0)
+
+    @property
+    def touches_per_surface(self) -> int:
+        return len(self.plans[0].points)
+
+    @property
+    def ready_time(self) -> float:
+        return 0.0
+
+    @property
+    def status(self) -> ProbeStatus:
+        """The latest status (any thread)."""
+        return self._status
+
+    def abort(self, reason: str = "operator abort") -> None:
+        """Stop probing from any thread: retract, return to standing, nothing to store."""
+        with self._lock:
+            if self._abort_request is None:
+                self._abort_request = reason
+
+    def reset(self, state: RobotState, context: ControllerContext) -> None:
+        check_working_side(context, self.working_side)
+        self.dt = context.control_dt
+        self._reset_runtime(np.array(state.q))
+        self.yaw0 = yaw_of(quat_to_matrix(state.imu_quat))
+        qp = state_in_H(self.kin, np.asarray(state.q), np.asarray(state.imu_quat), self.yaw0)
+        self.kin.forward(qp)
+        self.feet0 = self._feet()
+        self.result.stance = self.stance_from(state)
+        self.q_from = np.array(state.q)
+        self._begin_surface()
+
+    def stance_from(self, state: RobotState) -> Stance:
+        """The stance of `state` (heading, feet) as a calibration stores it."""
+        yaw = yaw_of(quat_to_matrix(state.imu_quat))
+        qp = state_in_H(self.kin, np.asarray(state.q), np.asarray(state.imu_quat), yaw)
+        self.kin.forward(qp)
+        left, right = self.kin.sole_frame_ids
+        L, R = self.kin.data.oMf[left], self.kin.data.oMf[right]
+        off = L.translation - R.translation
+        return Stance(
+            heading_rad=yaw,
+            feet_offset_m=(float(off[0]), float(off[1]), float(off[2])),
+            feet_yaw_rad=yaw_of(R.rotation.T @ L.rotation),
+        )
+
+    def _feet(self) -> FloatArray:
+        left, right = self.kin.sole_frame_ids
+        return np.asarray(self.kin.data.oMf[left].translation - self.kin.data.oMf[right].translation)
+
+    # -- the loop ------------------------------------------------------------------------
+    @property
+    def _plan_now(self) -> _Plan | None:
+        return self.plans[self.plan_k] if self.plan_k < len(self.plans) else None
+
+    def _enter(self, phase: Phase) -> None:
+        self.phase = phase
+        self.phase_t0 = self.t
+
+    def _begin_surface(self) -> None:
+        plan = self._plan_now
+        if plan is None:
+            return
+        self.point_k = 0
+        self.surface_t0 = self.t
+        self.result.surfaces[plan.which] = SurfaceResult(surface=plan.which, hand=plan.side)
+        self._enter(Phase.POSTURE)
+
+    def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:
+        del command  # the probe has no task
+        self.t += self.dt
+        qp = state_in_H(self.kin, np.asarray(state.q), np.asarray(state.imu_quat), self.yaw0)
+        pin.forwardKinematics(self.kin.model, self.kin.data, qp)
+        pin.updateFramePlacements(self.kin.model, self.kin.data)
+        plan = self._plan_now
+        with self._lock:
+            request = self._abort_request
+            self._abort_request = None
+        if request is not None and not self.result.done and self.result.aborted is None:
+            self._abort(request, qp)
+        q_ref = self._advance(state, qp)
+        hand = self.kin.data.oMf[self.arms[plan.side].tip_id].translation if plan is not None else np.zeros(3)
+        gap = float(plan.n @ hand + plan.d - self.arms[plan.side].radius) if plan is not None else 0.0
+        self._status = ProbeStatus(
+            surface=plan.which if plan is not None else None,
+            phase=self.phase.value,
+            touch=min(self.point_k + 1, self.touches_per_surface) if self.phase is not Phase.POSTURE else 0,
+            touches=self.touches_per_surface,
+            hand_H=(float(hand[0]), float(hand[1]), float(hand[2])),
+            force_n=self.f_n,
+            gap_m=gap,
+            message=self.result.aborted or "",
+        )
+        # Standing statics at the measured configuration (with the measured hand force).
+        ext: dict[str, FloatArray] = {}
+        if plan is not None and self.phase in (Phase.APPROACH, Phase.DWELL, Phase.RETRACT):
+            ext[f"{plan.side}_hand_tip"] = max(self.f_n, 0.0) * plan.n
+        tau = solve_standing_statics(self.kin, qp, ext).tau
+        return JointTargets(q=q_ref + tau / self.kp, kp=self.kp, kd=self.kd, tau_ff=np.zeros(len(q_ref)))
+
+    def _measure(self, state: RobotState, qp: FloatArray, plan: _Plan) -> None:
+        """Hand force estimates, tared: from the joints, and from the F/T when this hand has one.
+
+        `f_filt` (and its normal component `f_n`) is the F/T's when there is one, else the joints'.
+        """
+        arm = self.arms[plan.side]
+        model, data = self.kin.model, self.kin.data
+        g = pin.computeGeneralizedGravity(model, data, qp)[arm.vidx]
+        pin.computeJointJacobians(model, data, qp)
+        J = pin.getFrameJacobian(model, data, arm.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, arm.vidx]
+        r = np.asarray(state.tau_est)[arm.idx] - g  # = -J^T F on the hand (quasi-static)
+        raw, *_ = np.linalg.lstsq(J.T, -r, rcond=None)
+        raw_ft = None
+        if state.wrench is not None and plan.side == self.working_side:
+            raw_ft = self.kin.data.oMf[self.ft_id].rotation @ np.asarray(state.wrench.force)
+        if self.phase is Phase.TARE:
+            self.tare_acc.append((raw, raw_ft))
+        self.f_joint = raw - self.bias
+        F = self.f_joint if raw_ft is None or self.bias_ft is None else raw_ft - self.bias_ft
+        a = 1.0 - math.exp(-2.0 * math.pi * self.cfg.force_filter_hz * self.dt)
+        self.f_filt = self.f_filt + a * (F - self.f_filt)
+        self.f_n = float(plan.n @ self.f_filt)
+
+    def _take_tare(self) -> None:
+        """The bias of both estimates: the mean over the second half of the tare."""
+        half = self.tare_acc[len(self.tare_acc) // 2 :]
+        self.bias = np.mean([j for j, _ in half], axis=0)
+        fts = [f for _, f in half if f is not None]
+        self.bias_ft = np.mean(fts, axis=0) if fts else None
+        self.tare_acc = []
+        self.f_filt = np.zeros(3)
+
+    def _advance(self, state: RobotState, qp: FloatArray) -> FloatArray:
+        c = self.cfg
+        plan = self._plan_now
+        q_ref = self.pose.copy()
+        if plan is None or self.phase is Phase.DONE:
+            self.f_n = 0.0
+            return self._blend_home(q_ref)
+        arm = self.arms[plan.side]
+        self._measure(state, qp, plan)
+        tau_t = self.t - self.phase_t0
+        hand = self.kin.data.oMf[arm.tip_id].translation.copy()
+        f_mag = float(np.linalg.norm(self.f_filt))
+        self.result.peak_force_n = max(self.result.peak_force_n, self.f_n, 0.0)
+        surf = self.result.surfaces[plan.which]
+        surf.peak_force_n = max(surf.peak_force_n, self.f_n, 0.0)
+        if self.result.aborted is None:
+            why = self._check(plan, hand, f_mag)
+            if why is not None:
+                self._abort(why, qp)
+        if self.phase is Phase.RETURN:
+            a = smoothstep(tau_t / c.t_posture)
+            q = self.q_from + a * (self.pose - self.q_from)
+            if tau_t >= c.t_posture:
+                self._surface_done()
+            return q
+        q_body = plan.q_posture.copy()
+        if self.phase is Phase.POSTURE:
+            a = smoothstep(tau_t / c.t_posture)
+            q = self.q_from + a * (q_body - self.q_from)
+            self.q_arm = q[arm.idx].copy()
+            if tau_t >= c.t_posture:
+                self.target = self._start(plan.points[0], plan.n, arm.radius)
+                self._enter(Phase.TARE)
+            return q
+        assert self.q_arm is not None and self.target is not None
+        if self.phase is Phase.MOVE:
+            assert self.move_from is not None
+            a = smoothstep(tau_t / c.t_move)
+            goal = self._start(plan.points[self.point_k], plan.n, arm.radius)
+            self.target = self.move_from + a * (goal - self.move_from)
+            if tau_t >= c.t_move:
+                self._enter(Phase.TARE)
+        elif self.phase is Phase.TARE:
+            if tau_t >= c.tare:
+                self._take_tare()
+                self.touch_peak = 0.0
+                self._enter(Phase.APPROACH)
+                self.approach_from = self.target.copy()
+        elif self.phase is Phase.APPROACH:
+            travel = c.approach_speed * tau_t
+            self.target = self.approach_from - travel * plan.n
+            self.touch_peak = max(self.touch_peak, self.f_n)
+            if self.f_n >= c.contact_force:
+                self.dwell_acc = []
+                self.contact_travel = travel
+                self.target = hand.copy()  # the commanded point runs ahead of the hand: stop here
+                self._enter(Phase.DWELL)
+            elif travel > c.start_gap + c.search_beyond:
+                self._abort(
+                    f"no contact with the {plan.which} surface within {(c.start_gap + c.search_beyond) * 100:.0f} cm "
+                    f"(searched to {c.search_beyond * 100:.0f} cm behind where it was expected)",
+                    qp,
+                )
+        elif self.phase is Phase.DWELL:
+            self.touch_peak = max(self.touch_peak, self.f_n)
+            # Admittance along the normal: hold about the contact force, whatever the arm's stiffness.
+            self.target = self.target - c.dwell_admittance * (c.contact_force - self.f_n) * self.dt * plan.n
+            if tau_t >= 0.5 * c.dwell:
+                self.dwell_acc.append(hand)
+            if tau_t >= c.dwell:
+                centre = np.mean(self.dwell_acc, axis=0)
+                touch = Touch(
+                    centre_H=centre,
+                    radius=arm.radius,
+                    point=self._point_id(self.point_k, plan),
+                    force_n=self.f_n,
+                    peak_force_n=self.touch_peak,
+                    travel_m=self.contact_travel,
+                    source="wrench" if state.wrench is not None and plan.side == self.working_side else "joints",
+                )
+                surf.touches.append(touch)
+                self.retract_from = self.target.copy()
+                self._enter(Phase.RETRACT)
+        elif self.phase is Phase.RETRACT:
+            goal = self.retract_from + (c.start_gap + 0.01) * plan.n
+            dist = float(np.linalg.norm(goal - self.retract_from))
+            a = min(1.0, c.retract_speed * tau_t / max(dist, 1e-6))
+            self.target = self.retract_from + smoothstep(a) * (goal - self.retract_from)
+            if a >= 1.0:
+                if self.result.aborted is not None:
+                    self._go_home()
+                else:
+                    self.point_k += 1
+                    if self.point_k >= len(plan.points):
+                        self._go_home()
+                    else:
+                        self.move_from = self.target.copy()
+                        self._enter(Phase.MOVE)
+        if self.phase is Phase.RETURN:
+            return self.q_from
+        self.q_arm = self._ik(arm, qp, self.q_arm, self.target, -plan.n)
+        q_body[arm.idx] = self.q_arm
+        return q_body
+
+    @staticmethod
+    def _point_id(k: int, plan: _Plan) -> int:
+        """Pattern point index of touch `k` (the last touch repeats the first)."""
+        return 0 if k == len(plan.points) - 1 else k
+
+    def _check(self, plan: _Plan, hand: FloatArray, f_mag: float) -> str | None:
+        """Why the probe must stop now (None: carry on)."""
+        c = self.cfg
+        if self.f_n > c.force_limit:
+            return f"contact force {self.f_n:.1f} N above the limit {c.force_limit:.0f} N"
+        if self.feet0 is not None:
+            slip = float(np.linalg.norm(self._feet() - self.feet0))
+            if slip > c.max_foot_slip:
+                return f"a foot slipped ({slip * 1000:.0f} mm)"
+        touching = self.phase in (Phase.APPROACH, Phase.DWELL, Phase.RETRACT)
+        if not touching and self.phase is not Phase.TARE and f_mag > c.unexpected_force:
+            return (
+                f"unexpected contact while the {plan.side} hand was moving ({f_mag:.1f} N): "
+                f"a surface closer than expected or an obstacle"
+            )
+        if touching:
+            tangential = float(np.linalg.norm(self.f_filt - self.f_n * plan.n))
+            if self.f_n < -c.unexpected_force or tangential > c.unexpected_force + abs(self.f_n):
+                return f"contact not along the expected normal ({tangential:.1f} N sideways): an obstacle?"
+            if self.bias_ft is not None:
+                diff = float(np.linalg.norm(self.f_joint - self.f_filt))
+                if diff > c.unexpected_force and np.linalg.norm(self.f_joint) > c.unexpected_force:
+                    return f"the arm feels {diff:.1f} N the wrist sensor does not: contact elsewhere on the arm"
+        return None
+
+    def _abort(self, reason: str, qp: FloatArray) -> None:
+        """Stop probing: retract from wherever the hand is, then return to standing."""
+        del qp
+        self.result.aborted = reason
+        plan = self._plan_now
+        if plan is None:
+            return
+        if (self.phase in (Phase.APPROACH, Phase.DWELL) and self.target is not None) or (
+            self.phase in (Phase.MOVE, Phase.TARE) and self.target is not None
+        ):
+            self.retract_from = self.target.copy()
+            self._enter(Phase.RETRACT)
+        elif self.phase is not Phase.RETURN:
+            self._go_home()
+
+    def _go_home(self) -> None:
+        self.q_from = self._current_ref()
+        self._enter(Phase.RETURN)
+
+    def _current_ref(self) -> FloatArray:
+        plan = self._plan_now
+        if plan is None:
+            return self.pose.copy()
+        q = plan.q_posture.copy()
+        if self.q_arm is not None and self.phase is not Phase.POSTURE:
+            q[self.arms[plan.side].idx] = self.q_arm
+        return q
+
+    def _surface_done(self) -> None:
+        plan = self._plan_now
+        assert plan is not None
+        surf = self.result.surfaces[plan.which]
+        surf.duration_s = self.t - self.surface_t0
+        if self.result.aborted is None and len(surf.touches) >= 3:
+            surf.fit = fit_plane(surf.touches, plan.n, hand=plan.side, duration_s=surf.duration_s, limits=self.cfg.fit)
+        self.plan_k += 1
+        self.q_from = self.pose.copy()
+        if self.result.aborted is not None or self._plan_now is None:
+            self.phase = Phase.DONE
+            self.result.done = True
+            return
+        self._begin_surface()
+
+    def _blend_home(self, q_ref: FloatArray) -> FloatArray:
+        return q_ref
+
+    def telemetry(self) -> Mapping[str, Any] | None:
+        s = self._status
+        return {
+            "phase": s.phase,
+            "surface": s.surface or "",
+            "touch": s.touch,
+            "force_n": s.force_n,
+            "gap_m": s.gap_m,
+            "hand_H": np.array(s.hand_H),
+        }
