@@ -76,7 +76,7 @@ class ExpectedSurface:
     """Expected distance from the {H} origin (the foot midpoint) [m]."""
     centre_H: tuple[HCoord, HCoord, HCoord] = (0.65, -0.17, 1.0)
     """Where on the surface to touch (projected onto the expected plane) [m]."""
-    pattern_m: Length = 0.04
+    pattern_m: Length = 0.05
     """Half-size of the square of touch points around the centre [m]."""
 
     def validate(self, source: str) -> None:
@@ -98,7 +98,9 @@ def _task_expected() -> ExpectedSurface:
 
 
 def _support_expected() -> ExpectedSurface:
-    return ExpectedSurface(centre_H=(0.65, 0.282, 1.05))
+    # T1's support surface; touched a little inside and below the bracing contact (0.282,
+    # 1.05), where the supporting arm keeps reach for the whole pattern and search range.
+    return ExpectedSurface(centre_H=(0.65, 0.24, 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -108,12 +110,20 @@ class ProbeConfig:
     task: ExpectedSurface = field(default_factory=_task_expected)
     support: ExpectedSurface = field(default_factory=_support_expected)
     start_gap: Length = 0.04
-    """Each approach starts this far in front of the expected plane."""
-    search_beyond: Length = 0.06
+    """The first approach starts this far in front of the expected plane..."""
+    search_beyond: Length = 0.05
     """...and gives up this far behind it (no contact: abort)."""
-    approach_speed: Annotated[float, Range(0.001, 0.1)] = 0.03
-    """Guarded approach speed along the normal."""
+    retouch_gap: Length = 0.015
+    """Later approaches start this far in front of the plane through the first touch..."""
+    retouch_beyond: Length = 0.025
+    """...and give up this far behind it (bent or tilted surfaces stay well inside)."""
+    approach_speed: Annotated[float, Range(0.001, 0.1)] = 0.015
+    """Guarded approach speed along the normal (the first touch of a surface)."""
+    retouch_speed: Annotated[float, Range(0.001, 0.1)] = 0.01
+    """Approach speed of the later touches (a slower impact: a smaller force overshoot)."""
     retract_speed: Annotated[float, Range(0.001, 0.2)] = 0.06
+    clearance: Length = 0.05
+    """After the last touch the hand backs off `start_gap` + this before returning to standing."""
     contact_force: Newtons = 4.0
     """Normal force estimate at which a touch counts as contact."""
     force_limit: Newtons = 15.0
@@ -124,14 +134,23 @@ class ProbeConfig:
     """Change of the feet's relative position that counts as a slipped foot."""
     dwell_admittance: Annotated[float, Range(0.0, 0.1)] = 0.004
     """While in contact, the target moves this fast per newton of force error [m/(N s)]."""
-    tare: Seconds = 0.3
-    dwell: Seconds = 0.4
-    """Hold at contact; the position is averaged over its second half."""
+    settle_band: Newtons = 0.7
+    """The contact position is sampled while the force is this close to `contact_force`: every
+    touch is measured at the same preload, so the contact's compliance does not tilt the fit."""
+    dwell_samples: Annotated[int, Range(1, 500)] = 10
+    """Control ticks of settled force averaged per touch."""
+    tare: Seconds = 0.2
+    dwell: Seconds = 1.5
+    """Longest hold at contact waiting for `dwell_samples` settled samples (then the second
+    half of the hold is averaged)."""
     t_posture: Seconds = 3.0
     """Standing <-> probing posture."""
-    t_move: Seconds = 0.8
+    t_move: Seconds = 0.6
     """Between touch points."""
-    force_filter_hz: Annotated[float, Range(0.1, 100.0)] = 15.0
+    force_filter_hz: Annotated[float, Range(0.1, 100.0)] = 25.0
+    posture_gap: Annotated[float, Range(-0.3, 0.3)] = -0.05
+    """The probing posture is solved with the hand this far in front of the expected plane
+    (negative: behind it, towards the end of the search)."""
     lean: Annotated[float, Range(-0.1, 0.1)] = 0.03
     """Centre of mass ahead of the foot midpoint in the probing posture [m]."""
     legs_kp_scale: GainScale = 2.0
@@ -140,6 +159,11 @@ class ProbeConfig:
     arm_kp_scale: GainScale = 2.0
     """Probing arm: moderately stiff (a stiffer arm presses harder for the same overshoot)."""
     kd_scale: GainScale = 2.0
+    cool_below_c: Annotated[float, Range(20.0, 120.0)] = 60.0
+    """Before each surface, stand until every motor winding reported is below this [deg C]:
+    the probing bow loads the waist pitch motor with the cantilevered trunk (~22 Nm)."""
+    cool_timeout: Annotated[float, Range(0.0, 3600.0)] = 180.0
+    """Give up (abort) when the motors do not cool down within this [s]."""
     fit: FitLimits = field(default_factory=FitLimits)
 
     def validate(self, source: str) -> None:
@@ -160,6 +184,7 @@ class ProbeConfig:
 
 
 class Phase(enum.Enum):
+    COOL = "cool"
     POSTURE = "posture"
     MOVE = "move"
     TARE = "tare"
@@ -198,6 +223,9 @@ class SurfaceResult:
     touches: list[Touch] = field(default_factory=list)
     fit: PlaneFit | None = None
     duration_s: float = 0.0
+    """From the start of the probing posture back to standing [s]."""
+    cooling_s: float = 0.0
+    """Standing before it, waiting for the motors to cool [s]."""
     peak_force_n: float = 0.0
 
 
@@ -305,15 +333,21 @@ class SurfaceProbe:
         points = [c, *corners, c]
         side = self.side_of(which)
         arm = self.arms[side]
-        mid_gap = 0.5 * (self.cfg.start_gap - self.cfg.search_beyond)
-        q = self._solve_posture(arm, c + (arm.radius + mid_gap) * n, -n)
+        # The body is solved for the far end of the search: the arm then has its reach left
+        # for the whole range (a bent arm reaches the start points easily).
+        q = self._solve_posture(arm, c + (arm.radius + self.cfg.posture_gap) * n, -n)
         qp = place_flat(self.kin, q)
         q[arm.idx] = self._ik(arm, qp, q[arm.idx], self._start(points[0], n, arm.radius), -n, iters=30)
         return _Plan(which=which, side=side, n=n, d=d, points=points, q_posture=q)
 
-    def _start(self, p: FloatArray, n: FloatArray, radius: float) -> FloatArray:
-        """Sphere centre `start_gap` in front of surface point `p`."""
-        return np.asarray(p + (radius + self.cfg.start_gap) * n)
+    def _start(self, p: FloatArray, n: FloatArray, radius: float, d: float | None = None) -> FloatArray:
+        """Sphere centre in front of surface point `p`: `start_gap` in front of the expected
+        plane, or (given the distance `d` of the plane through the first touch) `retouch_gap`
+        in front of that plane."""
+        if d is None:
+            return np.asarray(p + (radius + self.cfg.start_gap) * n)
+        p = p - (n @ p + d) * n
+        return np.asarray(p + (radius + self.cfg.retouch_gap) * n)
 
     def _ik(  # noqa: PLR0917 - a private wrapper of solve_arm_ik
         self, arm: Any, q_pin: FloatArray, q0: FloatArray, target: FloatArray, axis: FloatArray, iters: int = 2
@@ -381,6 +415,7 @@ class SurfaceProbe:
         self.target: FloatArray | None = None
         self.move_from: FloatArray | None = None
         self.q_from = np.array(q_start)
+        self.q_last = np.array(q_start)
         self.bias = np.zeros(3)
         self.bias_ft: FloatArray | None = None
         self.tare_acc: list[tuple[FloatArray, FloatArray | None]] = []
@@ -389,9 +424,11 @@ class SurfaceProbe:
         self.contact_travel = 0.0
         self.f_filt = np.zeros(3)
         self.f_joint = np.zeros(3)
+        self.f_raw_joint = np.zeros(3)
         self.f_n = 0.0
         self.unexplained = 0.0
         self.dwell_acc: list[FloatArray] = []
+        self.dwell_late: list[FloatArray] = []
         self.touch_peak = 0.0
         self.surface_t0 = 0.0
         self.feet0: FloatArray | None = None
@@ -462,9 +499,13 @@ class SurfaceProbe:
         if plan is None:
             return
         self.point_k = 0
+        self.cooling_s = 0.0
+        self.d_touch: float | None = None
+        self.bias = np.zeros(3)  # each arm and posture has its own bias: taken again before touching
+        self.bias_ft = None
         self.surface_t0 = self.t
         self.result.surfaces[plan.which] = SurfaceResult(surface=plan.which, hand=plan.side)
-        self._enter(Phase.POSTURE)
+        self._enter(Phase.COOL)
 
     def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:
         del command  # the probe has no task
@@ -479,6 +520,7 @@ class SurfaceProbe:
         if request is not None and not self.result.done and self.result.aborted is None:
             self._abort(request, qp)
         q_ref = self._advance(state, qp)
+        self.q_last = q_ref
         hand = self.kin.data.oMf[self.arms[plan.side].tip_id].translation if plan is not None else np.zeros(3)
         gap = float(plan.n @ hand + plan.d - self.arms[plan.side].radius) if plan is not None else 0.0
         self._status = ProbeStatus(
@@ -491,11 +533,9 @@ class SurfaceProbe:
             gap_m=gap,
             message=self.result.aborted or "",
         )
-        # Standing statics at the measured configuration (with the measured hand force).
-        ext: dict[str, FloatArray] = {}
-        if plan is not None and self.phase in (Phase.APPROACH, Phase.DWELL, Phase.RETRACT):
-            ext[f"{plan.side}_hand_tip"] = max(self.f_n, 0.0) * plan.n
-        tau = solve_standing_statics(self.kin, qp, ext).tau
+        # Standing statics at the measured configuration, without the hand force: feeding the
+        # measured push forward makes the legs lean into it, which pushes harder (a loop).
+        tau = solve_standing_statics(self.kin, qp).tau
         return JointTargets(q=q_ref + tau / self.kp, kp=self.kp, kd=self.kd, tau_ff=np.zeros(len(q_ref)))
 
     def _measure(self, state: RobotState, qp: FloatArray, plan: _Plan) -> None:
@@ -515,6 +555,7 @@ class SurfaceProbe:
             raw_ft = self.kin.data.oMf[self.ft_id].rotation @ np.asarray(state.wrench.force)
         if self.phase is Phase.TARE:
             self.tare_acc.append((raw, raw_ft))
+        self.f_raw_joint = raw
         self.f_joint = raw - self.bias
         F = self.f_joint if raw_ft is None or self.bias_ft is None else raw_ft - self.bias_ft
         a = 1.0 - math.exp(-2.0 * math.pi * self.cfg.force_filter_hz * self.dt)
@@ -564,11 +605,21 @@ class SurfaceProbe:
                 self.target = self._start(plan.points[0], plan.n, arm.radius)
                 self._enter(Phase.TARE)
             return q
+        if self.phase is Phase.COOL:
+            hot = float(np.max(np.asarray(state.temperature)[:, 1]))
+            if hot < c.cool_below_c:
+                self.cooling_s += tau_t
+                self.surface_t0 = self.t  # the surface's time counts from here
+                self._enter(Phase.POSTURE)
+            elif tau_t > c.cool_timeout:
+                self._abort(f"the motors did not cool below {c.cool_below_c:.0f} C within {c.cool_timeout:.0f} s "
+                            f"(hottest winding {hot:.0f} C)", qp)
+            return self.pose.copy()
         assert self.q_arm is not None and self.target is not None
         if self.phase is Phase.MOVE:
             assert self.move_from is not None
             a = smoothstep(tau_t / c.t_move)
-            goal = self._start(plan.points[self.point_k], plan.n, arm.radius)
+            goal = self._start(plan.points[self.point_k], plan.n, arm.radius, self.d_touch)
             self.target = self.move_from + a * (goal - self.move_from)
             if tau_t >= c.t_move:
                 self._enter(Phase.TARE)
@@ -579,28 +630,38 @@ class SurfaceProbe:
                 self._enter(Phase.APPROACH)
                 self.approach_from = self.target.copy()
         elif self.phase is Phase.APPROACH:
-            travel = c.approach_speed * tau_t
+            travel = (c.approach_speed if self.d_touch is None else c.retouch_speed) * tau_t
             self.target = self.approach_from - travel * plan.n
             self.touch_peak = max(self.touch_peak, self.f_n)
             if self.f_n >= c.contact_force:
                 self.dwell_acc = []
+                self.dwell_late = []
                 self.contact_travel = travel
-                self.target = hand.copy()  # the commanded point runs ahead of the hand: stop here
+                # The commanded point runs ahead of the hand: stop where the hand is, a little out.
+                self.target = hand + 0.001 * plan.n
                 self._enter(Phase.DWELL)
-            elif travel > c.start_gap + c.search_beyond:
+            elif self.d_touch is None and travel > c.start_gap + c.search_beyond:
                 self._abort(
                     f"no contact with the {plan.which} surface within {(c.start_gap + c.search_beyond) * 100:.0f} cm "
                     f"(searched to {c.search_beyond * 100:.0f} cm behind where it was expected)",
                     qp,
                 )
+            elif self.d_touch is not None and travel > c.retouch_gap + c.retouch_beyond:
+                self._abort(f"touch {self.point_k + 1} found no {plan.which} surface within "
+                            f"{c.retouch_beyond * 100:.1f} cm of the plane through the first touch: "
+                            f"an edge, a hole or not a plane", qp)
         elif self.phase is Phase.DWELL:
             self.touch_peak = max(self.touch_peak, self.f_n)
             # Admittance along the normal: hold about the contact force, whatever the arm's stiffness.
-            self.target = self.target - c.dwell_admittance * (c.contact_force - self.f_n) * self.dt * plan.n
-            if tau_t >= 0.5 * c.dwell:
+            speed = float(np.clip(c.dwell_admittance * (c.contact_force - self.f_n), -c.approach_speed, c.approach_speed))
+            self.target = self.target - speed * self.dt * plan.n
+            settled = abs(self.f_n - c.contact_force) < c.settle_band
+            if settled:
                 self.dwell_acc.append(hand)
-            if tau_t >= c.dwell:
-                centre = np.mean(self.dwell_acc, axis=0)
+            if tau_t >= 0.5 * c.dwell:
+                self.dwell_late.append(hand)
+            if len(self.dwell_acc) >= c.dwell_samples or tau_t >= c.dwell:
+                centre = np.mean(self.dwell_acc if len(self.dwell_acc) >= c.dwell_samples else self.dwell_late, axis=0)
                 touch = Touch(
                     centre_H=centre,
                     radius=arm.radius,
@@ -611,10 +672,15 @@ class SurfaceProbe:
                     source="wrench" if state.wrench is not None and plan.side == self.working_side else "joints",
                 )
                 surf.touches.append(touch)
+                if self.d_touch is None:  # the plane through it, with the expected normal
+                    self.d_touch = float(arm.radius - plan.n @ centre)
                 self.retract_from = self.target.copy()
                 self._enter(Phase.RETRACT)
         elif self.phase is Phase.RETRACT:
-            goal = self.retract_from + (c.start_gap + 0.01) * plan.n
+            last = self.result.aborted is not None or self.point_k + 1 >= len(plan.points)
+            # Clear of the surface before the joint-space return (its path is not a straight line).
+            back = c.start_gap + c.clearance if last else c.retouch_gap + 0.005
+            goal = self.retract_from + back * plan.n
             dist = float(np.linalg.norm(goal - self.retract_from))
             a = min(1.0, c.retract_speed * tau_t / max(dist, 1e-6))
             self.target = self.retract_from + smoothstep(a) * (goal - self.retract_from)
@@ -649,9 +715,13 @@ class SurfaceProbe:
             if slip > c.max_foot_slip:
                 return f"a foot slipped ({slip * 1000:.0f} mm)"
         touching = self.phase in (Phase.APPROACH, Phase.DWELL, Phase.RETRACT)
-        if not touching and self.phase is not Phase.TARE and f_mag > c.unexpected_force:
+        # Large motions (posture, return) are guarded by the joints' untared estimate: the
+        # F/T's tare holds only near the orientation it was taken at (the hand's weight turns).
+        transit = self.phase in (Phase.COOL, Phase.POSTURE, Phase.RETURN)
+        f_guard = float(np.linalg.norm(self.f_raw_joint)) if transit else f_mag
+        if not touching and self.phase is not Phase.TARE and f_guard > c.unexpected_force:
             return (
-                f"unexpected contact while the {plan.side} hand was moving ({f_mag:.1f} N): "
+                f"unexpected contact while the {plan.side} hand was moving ({f_guard:.1f} N): "
                 f"a surface closer than expected or an obstacle"
             )
         if touching:
@@ -680,23 +750,15 @@ class SurfaceProbe:
             self._go_home()
 
     def _go_home(self) -> None:
-        self.q_from = self._current_ref()
+        self.q_from = self.q_last.copy()  # from wherever the last targets were
         self._enter(Phase.RETURN)
-
-    def _current_ref(self) -> FloatArray:
-        plan = self._plan_now
-        if plan is None:
-            return self.pose.copy()
-        q = plan.q_posture.copy()
-        if self.q_arm is not None and self.phase is not Phase.POSTURE:
-            q[self.arms[plan.side].idx] = self.q_arm
-        return q
 
     def _surface_done(self) -> None:
         plan = self._plan_now
         assert plan is not None
         surf = self.result.surfaces[plan.which]
         surf.duration_s = self.t - self.surface_t0
+        surf.cooling_s = self.cooling_s
         if self.result.aborted is None and len(surf.touches) >= 3:
             surf.fit = fit_plane(surf.touches, plan.n, hand=plan.side, duration_s=surf.duration_s, limits=self.cfg.fit)
         self.plan_k += 1
