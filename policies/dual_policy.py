@@ -77,6 +77,10 @@ class DualPolicyConfig:
     """Configuration of the dual-policy controller."""
 
     calibration: SurfaceCalibration = field(default_factory=lambda: DEFAULT_SCENE_CALIBRATION)
+    """The surfaces the controller is told: the support surface's n_S and d_hat are the constant
+    observation slices set at activation. A measured calibration (`shs-run --calibration`,
+    `policies.task.policy_for_calibration`) or, in the sim, the scene's nominal geometry
+    (`policies.task.policy_for_scene`); the default is the default sim scene's."""
     support: SupportReference = field(default_factory=SupportReference)
 
 

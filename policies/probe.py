@@ -50,6 +50,7 @@ from hal.types import JointTargets, RobotState
 from policies.bracing import add_tip_frames, make_arm, place_flat, solve_arm_ik, state_in_H
 from policies.controller import ControllerContext, TaskCommand, check_working_side
 from policies.hold import GainScale
+from policies.stance import stance_of
 from policies.wbkr import yaw_of
 
 FloatArray = NDArray[np.float64]
@@ -119,7 +120,7 @@ class ProbeConfig:
     """...and give up this far behind it (bent or tilted surfaces stay well inside)."""
     approach_speed: Annotated[float, Range(0.001, 0.1)] = 0.015
     """Guarded approach speed along the normal (the first touch of a surface)."""
-    retouch_speed: Annotated[float, Range(0.001, 0.1)] = 0.01
+    retouch_speed: Annotated[float, Range(0.001, 0.1)] = 0.015
     """Approach speed of the later touches (a slower impact: a smaller force overshoot)."""
     retract_speed: Annotated[float, Range(0.001, 0.2)] = 0.06
     clearance: Length = 0.05
@@ -130,10 +131,24 @@ class ProbeConfig:
     """Never more than this: stop, retract, abort."""
     unexpected_force: Newtons = 7.0
     """A force this large while moving, or not explained by a push on the hand: abort."""
+    min_arm_conditioning: Annotated[float, Range(0.0, 1.0)] = 0.07
+    """Smallest singular value of the hand Jacobian [m] at which the joints' force estimate is
+    trusted for the cross-check with the F/T (a nearly stretched arm is below: there a few
+    tenths of a newton metre of torque error read as several newtons at the hand)."""
     max_foot_slip: Annotated[float, Range(0.0, 0.1, lo_open=True)] = 0.005
     """Change of the feet's relative position that counts as a slipped foot."""
     dwell_admittance: Annotated[float, Range(0.0, 0.1)] = 0.004
     """While in contact, the target moves this fast per newton of force error [m/(N s)]."""
+    max_press_depth: Annotated[float, Range(0.0, 0.05)] = 0.005
+    """The target stays within this of the hand position where contact was felt [m]."""
+    low_side: Annotated[float, Range(0.2, 1.0)] = 0.5
+    """The lower corners sit this fraction of `pattern_m` below the centre (the upper ones a
+    full `pattern_m` above)."""
+    contact_lost: Annotated[float, Range(0.0, 100.0)] = 0.3
+    """A touch whose force stays below this while holding lost contact: abort [N]."""
+    max_winding_c: Annotated[float, Range(20.0, 150.0)] = 110.0
+    """Any motor winding hotter than this while probing: stop, back to standing [deg C] (below
+    the supervisor's derate, so the probe ends before the safety layer has to)."""
     settle_band: Newtons = 0.7
     """The contact position is sampled while the force is this close to `contact_force`: every
     touch is measured at the same preload, so the contact's compliance does not tilt the fit."""
@@ -143,9 +158,9 @@ class ProbeConfig:
     dwell: Seconds = 1.5
     """Longest hold at contact waiting for `dwell_samples` settled samples (then the second
     half of the hold is averaged)."""
-    t_posture: Seconds = 3.0
+    t_posture: Seconds = 2.5
     """Standing <-> probing posture."""
-    t_move: Seconds = 0.6
+    t_move: Seconds = 0.5
     """Between touch points."""
     force_filter_hz: Annotated[float, Range(0.1, 100.0)] = 25.0
     posture_gap: Annotated[float, Range(-0.3, 0.3)] = -0.05
@@ -159,7 +174,7 @@ class ProbeConfig:
     arm_kp_scale: GainScale = 2.0
     """Probing arm: moderately stiff (a stiffer arm presses harder for the same overshoot)."""
     kd_scale: GainScale = 2.0
-    cool_below_c: Annotated[float, Range(20.0, 120.0)] = 60.0
+    cool_below_c: Annotated[float, Range(20.0, 120.0)] = 45.0
     """Before each surface, stand until every motor winding reported is below this [deg C]:
     the probing bow loads the waist pitch motor with the cantilevered trunk (~22 Nm)."""
     cool_timeout: Annotated[float, Range(0.0, 3600.0)] = 180.0
@@ -329,7 +344,10 @@ class SurfaceProbe:
         u = u / np.linalg.norm(u)
         v = np.cross(n, u)
         a = exp.pattern_m
-        corners = [c + a * (su * u + sv * v) for su, sv in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+        # The square's lower side is at `low_side` x the half-size: below the centre the bowed
+        # arm runs out of reach first (the hand sags off a farther or tilted panel).
+        lo = -self.cfg.low_side
+        corners = [c + a * (su * u + sv * v) for su, sv in ((1, 1), (-1, 1), (-1, lo), (1, lo))]
         points = [c, *corners, c]
         side = self.side_of(which)
         arm = self.arms[side]
@@ -422,13 +440,18 @@ class SurfaceProbe:
         self.approach_from = np.zeros(3)
         self.retract_from = np.zeros(3)
         self.contact_travel = 0.0
+        self.contact_at = np.zeros(3)
+        self.hottest_c = 0.0
+        self.hottest_name = ""
         self.f_filt = np.zeros(3)
         self.f_joint = np.zeros(3)
         self.f_raw_joint = np.zeros(3)
+        self.j_sigma_min = 1.0
         self.f_n = 0.0
         self.unexplained = 0.0
         self.dwell_acc: list[FloatArray] = []
         self.dwell_late: list[FloatArray] = []
+        self.dwell_late_f: list[float] = []
         self.touch_peak = 0.0
         self.surface_t0 = 0.0
         self.feet0: FloatArray | None = None
@@ -469,17 +492,7 @@ class SurfaceProbe:
 
     def stance_from(self, state: RobotState) -> Stance:
         """The stance of `state` (heading, feet) as a calibration stores it."""
-        yaw = yaw_of(quat_to_matrix(state.imu_quat))
-        qp = state_in_H(self.kin, np.asarray(state.q), np.asarray(state.imu_quat), yaw)
-        self.kin.forward(qp)
-        left, right = self.kin.sole_frame_ids
-        L, R = self.kin.data.oMf[left], self.kin.data.oMf[right]
-        off = L.translation - R.translation
-        return Stance(
-            heading_rad=yaw,
-            feet_offset_m=(float(off[0]), float(off[1]), float(off[2])),
-            feet_yaw_rad=yaw_of(R.rotation.T @ L.rotation),
-        )
+        return stance_of(self.kin, state)
 
     def _feet(self) -> FloatArray:
         left, right = self.kin.sole_frame_ids
@@ -550,6 +563,9 @@ class SurfaceProbe:
         J = pin.getFrameJacobian(model, data, arm.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, arm.vidx]
         r = np.asarray(state.tau_est)[arm.idx] - g  # = -J^T F on the hand (quasi-static)
         raw, *_ = np.linalg.lstsq(J.T, -r, rcond=None)
+        # Near a stretched arm the Jacobian loses rank along the arm: joint torques then say
+        # little about the force at the hand (the cross-check with the F/T is skipped there).
+        self.j_sigma_min = float(np.linalg.svd(J, compute_uv=False)[-1])
         raw_ft = None
         if state.wrench is not None and plan.side == self.working_side:
             raw_ft = self.kin.data.oMf[self.ft_id].rotation @ np.asarray(state.wrench.force)
@@ -580,6 +596,9 @@ class SurfaceProbe:
             return self._blend_home(q_ref)
         arm = self.arms[plan.side]
         self._measure(state, qp, plan)
+        winding = np.asarray(state.temperature)[:, 1]
+        hot = int(np.argmax(winding))
+        self.hottest_c, self.hottest_name = float(winding[hot]), self.desc.joint_names[hot]
         tau_t = self.t - self.phase_t0
         hand = self.kin.data.oMf[arm.tip_id].translation.copy()
         f_mag = float(np.linalg.norm(self.f_filt))
@@ -606,14 +625,13 @@ class SurfaceProbe:
                 self._enter(Phase.TARE)
             return q
         if self.phase is Phase.COOL:
-            hot = float(np.max(np.asarray(state.temperature)[:, 1]))
-            if hot < c.cool_below_c:
+            if self.hottest_c < c.cool_below_c:
                 self.cooling_s += tau_t
                 self.surface_t0 = self.t  # the surface's time counts from here
                 self._enter(Phase.POSTURE)
             elif tau_t > c.cool_timeout:
                 self._abort(f"the motors did not cool below {c.cool_below_c:.0f} C within {c.cool_timeout:.0f} s "
-                            f"(hottest winding {hot:.0f} C)", qp)
+                            f"(hottest winding {self.hottest_c:.0f} C)", qp)
             return self.pose.copy()
         assert self.q_arm is not None and self.target is not None
         if self.phase is Phase.MOVE:
@@ -636,9 +654,11 @@ class SurfaceProbe:
             if self.f_n >= c.contact_force:
                 self.dwell_acc = []
                 self.dwell_late = []
+                self.dwell_late_f = []
                 self.contact_travel = travel
                 # The commanded point runs ahead of the hand: stop where the hand is, a little out.
                 self.target = hand + 0.001 * plan.n
+                self.contact_at = hand.copy()
                 self._enter(Phase.DWELL)
             elif self.d_touch is None and travel > c.start_gap + c.search_beyond:
                 self._abort(
@@ -653,13 +673,19 @@ class SurfaceProbe:
         elif self.phase is Phase.DWELL:
             self.touch_peak = max(self.touch_peak, self.f_n)
             # Admittance along the normal: hold about the contact force, whatever the arm's stiffness.
-            speed = float(np.clip(c.dwell_admittance * (c.contact_force - self.f_n), -c.approach_speed, c.approach_speed))
-            self.target = self.target - speed * self.dt * plan.n
+            speed = c.dwell_admittance * (c.contact_force - self.f_n)
+            speed = float(np.clip(speed, -c.approach_speed, c.approach_speed))
+            # Never press the target deeper than `max_press_depth` past where contact was felt:
+            # that bounds the force even when the estimate is poor (a nearly stretched arm).
+            now = float(plan.n @ (self.contact_at - self.target))
+            depth = float(np.clip(now + speed * self.dt, -0.01, c.max_press_depth))
+            self.target = self.target + (now - depth) * plan.n
             settled = abs(self.f_n - c.contact_force) < c.settle_band
             if settled:
                 self.dwell_acc.append(hand)
             if tau_t >= 0.5 * c.dwell:
                 self.dwell_late.append(hand)
+                self.dwell_late_f.append(self.f_n)
             if len(self.dwell_acc) >= c.dwell_samples or tau_t >= c.dwell:
                 centre = np.mean(self.dwell_acc if len(self.dwell_acc) >= c.dwell_samples else self.dwell_late, axis=0)
                 touch = Touch(
@@ -671,6 +697,14 @@ class SurfaceProbe:
                     travel_m=self.contact_travel,
                     source="wrench" if state.wrench is not None and plan.side == self.working_side else "joints",
                 )
+                if len(self.dwell_acc) < c.dwell_samples and float(np.mean(self.dwell_late_f)) < c.contact_lost:
+                    # The hand slid off or sagged away (a corner out of reach at that depth): its
+                    # position is not on the surface, and a plane through it would be wrong.
+                    self._abort(f"contact lost on the {plan.which} surface (touch {self.point_k + 1}): the force "
+                                f"fell below {c.contact_lost:.1f} N while holding (out of reach there?)", qp)
+                    self.q_arm = self._ik(arm, qp, self.q_arm, self.target, -plan.n)
+                    q_body[arm.idx] = self.q_arm
+                    return q_body
                 surf.touches.append(touch)
                 if self.d_touch is None:  # the plane through it, with the expected normal
                     self.d_touch = float(arm.radius - plan.n @ centre)
@@ -708,6 +742,9 @@ class SurfaceProbe:
     def _check(self, plan: _Plan, hand: FloatArray, f_mag: float) -> str | None:
         """Why the probe must stop now (None: carry on)."""
         c = self.cfg
+        if self.phase is not Phase.COOL and self.hottest_c > c.max_winding_c:
+            return (f"{self.hottest_name} winding at {self.hottest_c:.0f} C (limit {c.max_winding_c:.0f} C): "
+                    f"the bow heats it; let the robot cool and calibrate again")
         if self.f_n > c.force_limit:
             return f"contact force {self.f_n:.1f} N above the limit {c.force_limit:.0f} N"
         if self.feet0 is not None:
@@ -728,7 +765,7 @@ class SurfaceProbe:
             tangential = float(np.linalg.norm(self.f_filt - self.f_n * plan.n))
             if self.f_n < -c.unexpected_force or tangential > c.unexpected_force + abs(self.f_n):
                 return f"contact not along the expected normal ({tangential:.1f} N sideways): an obstacle?"
-            if self.bias_ft is not None:
+            if self.bias_ft is not None and self.j_sigma_min > c.min_arm_conditioning:
                 diff = float(np.linalg.norm(self.f_joint - self.f_filt))
                 if diff > c.unexpected_force and np.linalg.norm(self.f_joint) > c.unexpected_force:
                     return f"the arm feels {diff:.1f} N the wrist sensor does not: contact elsewhere on the arm"

@@ -1,9 +1,11 @@
-"""Task commands for the dual-policy controller, and its setup from a known scene.
+"""Task commands for the dual-policy controller, and its setup from a calibration or a known scene.
 
 Until task regions and trajectories exist (their own issue), `shs-run --controller policy`
 and `shs-policy check` give the working hand one static target on the task surface with a
-target force, and take the support-surface calibration (n_S, d_hat) from the scene geometry
-seen from the start pose. Everything here is plain numbers: no simulator import.
+target force. The surfaces come from a measured calibration (`policy_for_calibration`: the
+support surface's n_S and d_hat, the target on the calibrated task plane) or, in the sim only,
+from the scene geometry seen from the start pose (`policy_for_scene`: a `method: nominal`
+calibration). Everything here is plain numbers: no simulator import.
 """
 
 from __future__ import annotations
@@ -63,19 +65,72 @@ def start_heading(start_xy: tuple[float, float], start_yaw: float) -> HeadingFra
     return HeadingFrame(yaw=start_yaw, origin=np.array([start_xy[0], start_xy[1], 0.0]))
 
 
-def surface_calibration(
-    center_world: Vec3, normal_world: Vec3, heading: HeadingFrame
-) -> SurfaceCalibration:
-    """n_S in {H} and d_hat: distance from the {H} origin to the surface plane along its normal."""
+DEFAULT_TASK_CENTRE_H: Vec3 = (0.65, -0.168, 1.0)
+"""Where a right-handed task is pushed when a calibration carries no contact points (a nominal
+file): T1's task-surface centre seen from T1's stance, {H} [m] (mirrored in y for the left hand)."""
+
+
+def surface_plane(center_world: Vec3, normal_world: Vec3, heading: HeadingFrame) -> SurfacePlane | None:
+    """A nominal plane in {H} (no evidence); None when the {H} origin is behind it."""
     n = np.asarray(normal_world, dtype=float)
     n = n / np.linalg.norm(n)
     d = float(n @ (heading.origin - np.asarray(center_world, dtype=float)))
     if d <= 0:
+        return None
+    n_H = heading.vector_to_H(n)
+    return SurfacePlane(normal_H=(float(n_H[0]), float(n_H[1]), float(n_H[2])), distance_m=d)
+
+
+def surface_calibration(
+    center_world: Vec3,
+    normal_world: Vec3,
+    heading: HeadingFrame,
+    *,
+    task: tuple[Vec3, Vec3] | None = None,
+    working_side: str = "right",
+) -> SurfaceCalibration:
+    """A nominal calibration (`method: nominal`) of known geometry: n_S in {H} and d_hat, the
+    distance from the {H} origin to the support plane along its normal; with `task` ((centre,
+    normal), world) the task plane too, when the origin is in front of it."""
+    support = surface_plane(center_world, normal_world, heading)
+    if support is None:
+        n = np.asarray(normal_world, dtype=float)
+        d = float(n @ (heading.origin - np.asarray(center_world, dtype=float))) / float(np.linalg.norm(n))
         raise ConfigError("the robot is behind the support surface", key="support_surface",
                           expected="the {H} origin on the normal's side", found=d)
-    n_H = heading.vector_to_H(n)
-    plane = SurfacePlane(normal_H=(float(n_H[0]), float(n_H[1]), float(n_H[2])), distance_m=d)
-    return SurfaceCalibration(support_surface=plane)
+    task_plane = surface_plane(task[0], task[1], heading) if task is not None else None
+    return SurfaceCalibration(support_surface=support, task_surface=task_plane, method="nominal",
+                              working_side="left" if working_side == "left" else "right")
+
+
+def calibrated_target(
+    calibration: SurfaceCalibration, *, force: float, working_side: str = "right", centre_H: Vec3 | None = None
+) -> StaticHandTask:
+    """A static target on the calibrated task plane, pushing along its normal with `force` [N].
+
+    The point is the centre of the measured contact points (the probe touches around where the
+    task is), or, for a plane without points, `centre_H` (default `DEFAULT_TASK_CENTRE_H`,
+    mirrored for the left hand), each projected onto the plane.
+
+    Raises:
+        ConfigError: the calibration has no task surface.
+    """
+    plane = calibration.task_surface
+    if plane is None:
+        raise ConfigError("the policy task pushes on a task surface; this calibration has none",
+                          key="task_surface", expected="a task surface", found="absent")
+    if plane.points_H:
+        c = np.mean(np.asarray(plane.points_H, dtype=float), axis=0)
+    else:
+        x, y, z = centre_H or DEFAULT_TASK_CENTRE_H
+        c = np.array([x, -y if centre_H is None and working_side == "left" else y, z])
+    n = plane.n
+    p = c - plane.gap(c) * n
+    return StaticHandTask(
+        p_hand_H=(float(p[0]), float(p[1]), float(p[2])),
+        force=force,
+        normal_H=(float(n[0]), float(n[1]), float(n[2])),
+    )
 
 
 def surface_target(
@@ -147,7 +202,36 @@ def policy_for_scene(
     bundle = load_bundle(bundle_dir, desc)
     check_runtime_match(bundle, working_side=working_side, control_dt=control_dt, pd_period=pd_period)
     heading = start_heading(scene.start_xy, scene.start_yaw)
-    calibration = surface_calibration(scene.support_center, scene.support_normal, heading)
+    calibration = surface_calibration(scene.support_center, scene.support_normal, heading,
+                                      task=(scene.task_center, scene.task_normal), working_side=working_side)
     task = surface_target(scene.task_center, scene.task_normal, heading, scene.force)
+    config = DualPolicyConfig(calibration=calibration, support=support or SupportReference())
+    return DualPolicyController(bundle, config, desc), task
+
+
+def policy_for_calibration(
+    bundle_dir: str | Path,
+    calibration: SurfaceCalibration,
+    *,
+    working_side: str,
+    control_dt: float,
+    pd_period: float,
+    support: SupportReference | None = None,
+    force: float = 15.0,
+    desc: RobotDescription | None = None,
+) -> tuple[DualPolicyController, StaticHandTask]:
+    """Load a bundle and build the controller told `calibration` (n_S, d_hat of its support
+    surface) and a static task on its task plane (`calibrated_target`, `force` [N]).
+
+    The calibration is taken as given: check it first (`calibration.surfaces.check_calibration`,
+    with the task surface required; and `check_stance` at activation).
+
+    Raises:
+        BundleError: the bundle is refused (names file, key, expected vs found).
+        ConfigError: the bundle does not match the runtime (side, rates); no task surface.
+    """
+    bundle = load_bundle(bundle_dir, desc)
+    check_runtime_match(bundle, working_side=working_side, control_dt=control_dt, pd_period=pd_period)
+    task = calibrated_target(calibration, force=force, working_side=working_side)
     config = DualPolicyConfig(calibration=calibration, support=support or SupportReference())
     return DualPolicyController(bundle, config, desc), task

@@ -48,7 +48,8 @@ def plan_duration(probe: SurfaceProbe, runner: RunnerConfig) -> float:
     search = (c.start_gap + c.search_beyond) / c.approach_speed
     per_touch = c.t_move + c.tare + search + c.dwell + (c.start_gap + 0.01 + c.search_beyond) / c.retract_speed
     per_surface = 2 * c.t_posture + probe.touches_per_surface * per_touch
-    return runner.ramp_duration + runner.hold_duration + len(probe.plans) * per_surface + SLACK_S
+    cooling = c.cool_timeout * (len(probe.plans) - 1)
+    return runner.ramp_duration + runner.hold_duration + len(probe.plans) * per_surface + cooling + SLACK_S
 
 
 def calibrate(
@@ -63,6 +64,7 @@ def calibrate(
     backend_name: str = "sim",
     sim_placement: tuple[tuple[float, float], float] | None = None,
     runner_hook: Callable[[Runner], None] | None = None,
+    handle_signals: bool = False,
 ) -> Calibration:
     """Run the probe until it is done (or aborted, or the run faults) and build the calibration.
 
@@ -70,6 +72,7 @@ def calibrate(
         on_status: called from the runner's thread at every control tick with the probe's status.
         sim_placement: ((x, y), yaw) of the sim's configured placement, stored in the stance.
         runner_hook: called with the runner before it runs (e-stops, operator abort wiring).
+        handle_signals: let the runner turn SIGINT / SIGTERM into damping (a CLI's main thread).
     """
     rc = runner_config or RunnerConfig()
     watch = ProbeWatch(probe, on_status)
@@ -84,7 +87,7 @@ def calibrate(
     watch.runner = runner
     if runner_hook is not None:
         runner_hook(runner)
-    summary = runner.run(plan_duration(probe, rc), handle_signals=False)
+    summary = runner.run(plan_duration(probe, rc), handle_signals=handle_signals)
     result = probe.result
     problems = list(result.problems)
     if not result.done and result.aborted is None:

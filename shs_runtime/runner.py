@@ -15,6 +15,12 @@ Modes: PASSIVE -> RAMP -> HOLD -> ACTIVE -> HOLD; SOFT_STOP (a blend to the hold
 HOLD); DAMPING and PASSIVE (motors off) after a fault. Latched levels clear only on an
 operator reset (`request_reset`), which re-engages through RAMP after the engage check.
 
+Activation gate: an `activation_check` given to the runner is asked right before every entry
+into ACTIVE, with the state the controller would be reset with (e.g. `shs-run` checks that the
+robot stands as it did when its surface calibration was measured). A reason refuses: the
+runner stays in HOLD, ends the run (damping, as always) and reports "activation refused:
+<reason>" as `RunSummary.error`.
+
 The ACTIVE controller runs on a worker thread (`shs_runtime.executor`): the PD layer keeps
 the last targets while it computes, counts its overruns, and damps when its targets expire.
 Whatever ends the loop (duration, stop request, exception, Ctrl-C, SIGTERM), the `finally`
@@ -59,8 +65,14 @@ from shs_runtime.sinks import AsyncSink, ControlSample, Sink, TickRecord
 
 FloatArray = NDArray[np.float64]
 TaskFn = Callable[[float], TaskCommand | None]
+ActivationCheck = Callable[[RobotState], str | None]
+"""Asked before each entry into ACTIVE with the current state: None lets the controller start, a
+reason (one line, for the operator) refuses the activation and ends the run."""
 
-__all__ = ["EngageRefused", "Evaluator", "Mode", "PdLayer", "RunSummary", "Runner", "RunnerConfig", "TaskFn"]
+__all__ = [
+    "ActivationCheck", "EngageRefused", "Evaluator", "Mode", "PdLayer", "RunSummary", "Runner", "RunnerConfig",
+    "TaskFn",
+]
 
 
 class Mode(enum.Enum):
@@ -175,7 +187,13 @@ class RunSummary:
     replay: dict[str, Any] = field(default_factory=dict)
     """Replay backend only: the recomputed commands compared with the recorded ones
     (`shs_runtime.eval.replay.ReplayCheck`); empty otherwise."""
+    calibration: dict[str, Any] = field(default_factory=dict)
+    """The surface calibration the ACTIVE controller was told, filled in by the caller that chose
+    it (`shs-run`: origin measured / file / recording / scene, file, method, distances, fit
+    residuals, the whole document); empty when none was used (the hold)."""
     error: str | None = None
+    """Why the run ended early: an exception, a signal, a refused engage ("engage refused: ...")
+    or a refused activation ("activation refused: ...", see `Runner(activation_check=...)`)."""
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -228,7 +246,14 @@ class Runner:
         inline_sinks: Sequence[Sink] = (),
         desc: RobotDescription | None = None,
         working_side: str = "right",
+        activation_check: ActivationCheck | None = None,
     ) -> None:
+        """
+        Args:
+            activation_check: asked right before each entry into ACTIVE (see `ActivationCheck`);
+                a reason keeps the robot in HOLD and ends the run with `RunSummary.error`
+                "activation refused: <reason>". An exception raised by the check refuses too.
+        """
         self.backend = backend
         self.config = cfg = config or RunnerConfig()
         self.desc = desc or default_description()
@@ -284,6 +309,9 @@ class Runner:
         self._signal: int | None = None
         self._activate_requested = False
         self._reset_requested = False
+        self.activation_check = activation_check
+        self.activation_refused: str | None = None
+        """Why the activation gate refused ACTIVE (None: it never did)."""
         self.tick = 0
         self._mode_since = 0
         self._ramp_start_q: FloatArray | None = None
@@ -383,6 +411,8 @@ class Runner:
                 name = signal.Signals(self._signal).name
                 self.supervisor.trip(self.tick, "signal", Level.DAMP, f"signal {name}", kind=FaultKind.SIGNAL)
                 error = f"interrupted by {name}"
+            elif self.activation_refused is not None:
+                error = f"activation refused: {self.activation_refused}"
         except EngageRefused as exc:
             error = f"engage refused: {exc}"
         except KeyboardInterrupt:
@@ -588,7 +618,8 @@ class Runner:
             and not (self._executor is not None and self._executor.busy)
         ):
             self._activate_requested = False
-            self._enter(Mode.ACTIVE, state)
+            if self._activation_allowed(state):
+                self._enter(Mode.ACTIVE, state)
 
         # The 50 Hz phase is aligned to the mode change, so a controller runs on its first tick.
         control_tick = ((self.tick - self._mode_since) % cfg.control_decimation) == 0
@@ -633,6 +664,22 @@ class Runner:
         if cmd is None:
             self.loop.targets_rejected = True
         return cmd, control_tick
+
+    def _activation_allowed(self, state: RobotState) -> bool:
+        """The activation gate: False (and the run ends, in HOLD) when the check refuses."""
+        if self.activation_check is None:
+            return True
+        if self.activation_refused is not None:
+            return False
+        try:
+            reason = self.activation_check(state)
+        except Exception as exc:  # a failing check refuses, it does not crash the loop
+            reason = f"the activation check failed: {type(exc).__name__}: {exc}"
+        if reason is None:
+            return True
+        self.activation_refused = reason
+        self._stop.set()
+        return False
 
     def _released(self) -> bool:
         """The releasing controller has let go (force ramped out) and its targets are back near

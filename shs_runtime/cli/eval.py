@@ -9,6 +9,15 @@ Each run writes ``<exp>_<controller>.json/.csv`` and re-renders ``report.md`` an
 from every table in the output directory (so running several controllers into one directory
 builds up the comparison, with the Generic-vs-SHS statistics once both are there).
 
+Calibration: every trial measures the surfaces its controller uses first (the surface probe in
+a sim episode of its own, with the trial's randomised placement; `TrialSpec.calibrate`), so
+the controller is told what the robot measured at that trial's stance; a failed calibration is
+a failed trial, recorded in the tables. `--no-calibrate` tells every controller the nominal
+geometry instead (the placement error is then its calibration residual). There is no
+`--calibration FILE`: a calibration holds only at the stance it was measured at, and each
+trial stands elsewhere (+-5 mm, +-0.01 rad); a stored file is for a single run at its own
+stance (`shs-run --calibration FILE`).
+
 Exit codes (the rule of every SHS command): 0 the experiment ran and the report is written
 (falls and failed trials are results, recorded in the tables, not a failure of the command);
 2 bad input or an unavailable backend: a bad argument (argparse, or a value out of its range:
@@ -52,6 +61,8 @@ class EvalConfig:
     """Parallel sim processes."""
     quick: bool = False
     """Shorter version (C only / two forces, one trial) for smoke tests."""
+    calibrate: bool = True
+    """Measure the surfaces before every trial (False: the controllers are told the nominal geometry)."""
 
     def validate(self, source: str) -> None:
         out = Path(self.out)
@@ -82,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=3, help="trials per condition (default 3)")
     p.add_argument("--jobs", type=int, default=2, help="parallel sim processes (default 2)")
     p.add_argument("--quick", action="store_true", help="short smoke-test version")
+    p.add_argument("--no-calibrate", dest="calibrate", action="store_false",
+                   help="tell the controllers the nominal surface geometry instead of measuring it before each trial")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -96,6 +109,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         "trials": args.trials,
         "jobs": args.jobs,
         "quick": args.quick,
+        "calibrate": args.calibrate,
     }
     try:
         return from_dict(EvalConfig, data, source="argument")
@@ -146,7 +160,9 @@ def run(cfg: EvalConfig, progress: bool = True) -> Path:
     kw: dict[str, object] = {}
     if cfg.quick:
         kw = {"positions": ("C",)} if cfg.experiment == "exp1" else {"forces": (25.0,)}
-    specs = exp_specs(cfg.experiment, cfg.controller, trials=cfg.trials, bundle=cfg.bundle, **kw)  # type: ignore[arg-type]
+    specs = exp_specs(
+        cfg.experiment, cfg.controller, trials=cfg.trials, bundle=cfg.bundle, calibrate=cfg.calibrate, **kw  # type: ignore[arg-type]
+    )
     t0 = time.perf_counter()
     results = run_many(specs, jobs=cfg.jobs, progress=progress)
     wall = time.perf_counter() - t0

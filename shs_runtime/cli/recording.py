@@ -1,7 +1,12 @@
 """`shs-run --record` and `shs-run --backend replay`: what the CLI adds around the runner.
 
 - `run_info`: the metadata and files a recording carries (run configuration, robot description,
-  bundle manifest and ONNX hashes, support configuration, calibration).
+  bundle manifest and ONNX hashes, support configuration, calibration: the controller's
+  `calibration.json`, and the run's surface calibration as `calibration.yaml`, in the format of
+  a calibration file, with `calibration_origin` (measured / file / recording / scene) and
+  `calibration_file` in the `shs.run` metadata).
+- `recorded_calibration`: the surface calibration a recording was made with (a replay uses it,
+  so the controller is built as it was, without measuring again).
 - `plan_replay`: the configuration of a replay (the recorded run configuration, with the keys
   of `--config` and the flags on top), its refusals (another robot or working side; schema
   version and file problems are refused by `hal.replay`), and the notes that say in advance
@@ -20,13 +25,16 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import yaml
+
+from calibration.surfaces import SurfaceCalibration
 from hal.backend import Backend, LockstepBackend
 from hal.errors import ConfigError
 from hal.record.schema import META_RUN, plain
 from hal.replay.backend import ReplayBackend
 from hal.replay.recording import RecordingHeader, read_header
 from hal.robot.description import default_description
-from hal.schema import from_dict, load_yaml, to_dict
+from hal.schema import decode_utf8, from_dict, load_yaml, parse_yaml, to_dict
 from policies.bracing import BracingController
 from policies.controller import Controller
 from policies.dual_policy import DualPolicyController
@@ -39,12 +47,16 @@ if TYPE_CHECKING:
 
 IGNORED_IN_REPLAY = (
     "backend", "controller", "recording", "record", "duration", "viewer", "estop", "telemetry", "truth", "g1",
-    "sim.realtime",
+    "sim.realtime", "calibration",
 )
 """Run-configuration keys left out of the replay's configuration differences: the backend is the
 recording; e-stop inputs, telemetry, evaluation and transport are not inputs of the loop (e-stop
-and telemetry come from the replay's command line, never from the recording); the controller is
-compared by `controller_notes`, by what was built."""
+and telemetry come from the replay's command line, never from the recording); the controller and
+the calibration are compared by `controller_notes`, by what was built (a replay is told the
+recorded calibration, not the recorded file name, unless it is given one)."""
+
+CALIBRATION_ATTACHMENT = "calibration.yaml"
+"""The run's surface calibration in a recording, as a calibration file (`load_calibration`'s format)."""
 
 
 def description_bytes() -> bytes:
@@ -52,7 +64,15 @@ def description_bytes() -> bytes:
     return Path(str(resources.files("hal.robot").joinpath("data/g1_29dof.json"))).read_bytes()
 
 
-def run_info(cfg: RunConfig, backend: Backend, controller: Controller | None, *, region: str | None = None) -> RunInfo:
+def run_info(
+    cfg: RunConfig,
+    backend: Backend,
+    controller: Controller | None,
+    *,
+    region: str | None = None,
+    surfaces: SurfaceCalibration | None = None,
+    calibration_origin: str | None = None,
+) -> RunInfo:
     """What a recording of this run says about it.
 
     Args:
@@ -60,6 +80,8 @@ def run_info(cfg: RunConfig, backend: Backend, controller: Controller | None, *,
         backend: the run's backend (name, wrench, clock).
         controller: the ACTIVE controller (None: the hold).
         region: the bracing job's task region (its bundled support configuration is attached).
+        surfaces: the run's surface calibration (attached as `calibration.yaml`).
+        calibration_origin: where it came from (measured, file, recording, scene), in `shs.run`.
     """
     attachments: list[Attachment] = []
     extra: dict[str, str] = {}
@@ -86,6 +108,12 @@ def run_info(cfg: RunConfig, backend: Backend, controller: Controller | None, *,
     if calibration is not None:
         data = json.dumps(plain(calibration), sort_keys=True).encode()
         attachments.append(Attachment("calibration.json", "application/json", data))
+    if surfaces is not None:
+        attachments.append(Attachment(CALIBRATION_ATTACHMENT, "application/yaml", calibration_bytes(surfaces)))
+        extra["calibration_origin"] = calibration_origin or "unknown"
+        extra["calibration_method"] = surfaces.method
+        if calibration_origin == "file" and cfg.calibration is not None:
+            extra["calibration_file"] = str(cfg.calibration)
     lockstep = isinstance(backend, LockstepBackend) and backend.capabilities.supports_lockstep
     return RunInfo(
         robot=default_description().name,
@@ -100,6 +128,27 @@ def run_info(cfg: RunConfig, backend: Backend, controller: Controller | None, *,
         attachments=attachments,
         extra=extra,
     )
+
+
+def calibration_bytes(cal: SurfaceCalibration) -> bytes:
+    """The text of a calibration file of `cal` (what `SurfaceCalibration.save` writes)."""
+    head = "# SHS surface calibration (shs-calibrate); frame {H}, SI units\n"
+    return (head + yaml.safe_dump(cal.as_dict(), sort_keys=False)).encode()
+
+
+def recorded_calibration(header: RecordingHeader) -> SurfaceCalibration | None:
+    """The surface calibration a run was recorded with (None: none, or the scene's nominal
+    geometry, which a replay rebuilds from the recorded configuration as the run did).
+
+    Raises:
+        ConfigError: the attachment is not a valid calibration (names the recording and the key).
+    """
+    att = header.attachments.get(CALIBRATION_ATTACHMENT)
+    if att is None or header.run.get("calibration_origin") == "scene":
+        return None
+    source = f"{header.path}: attachment {CALIBRATION_ATTACHMENT}"
+    data = parse_yaml(decode_utf8(att.data, source), source)
+    return from_dict(SurfaceCalibration, data, source=source)
 
 
 @dataclass
@@ -125,7 +174,7 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
     if args.config is not None:
         data = dict(load_yaml(args.config) or {})
     for flag, key in (("controller", "controller"), ("bundle", "bundle"), ("support", "support"),
-                      ("duration", "duration"), ("record", "record")):
+                      ("duration", "duration"), ("record", "record"), ("calibration", "calibration")):
         value = getattr(args, flag)
         if value is not None:
             data[key] = str(value) if isinstance(value, Path) else value
@@ -154,6 +203,7 @@ def plan_replay(cfg: RunConfig, args: argparse.Namespace) -> ReplayPlan:
     extra = overrides(args)
     merged = _merge(header.run_config, extra)
     merged["record"] = extra.get("record")  # never the recorded run's own file
+    merged["calibration"] = extra.get("calibration")  # the recorded calibration is in the recording
     recorded = from_dict(type(cfg), header.run_config, source=f"{path}: metadata shs.run_config")
     replayed = from_dict(type(cfg), merged, source=str(args.config) if args.config else f"{path}: run configuration")
     side = replayed.sim.scene.working_side
@@ -205,8 +255,11 @@ def repeat_operator(runner: Runner) -> Callable[[str, int], None]:
     return repeat
 
 
-def controller_notes(plan: ReplayPlan, controller: Controller | None) -> list[str]:
-    """Why the replayed controller may compute other targets than the recorded one."""
+def controller_notes(
+    plan: ReplayPlan, controller: Controller | None, surfaces: SurfaceCalibration | None = None
+) -> list[str]:
+    """Why the replayed controller may compute other targets than the recorded one (`surfaces`:
+    the replay's surface calibration, compared with the recorded one)."""
     notes = []
     name = controller.name if controller is not None else "hold"
     if name != plan.header.controller:
@@ -221,6 +274,9 @@ def controller_notes(plan: ReplayPlan, controller: Controller | None) -> list[st
         att = plan.header.attachments.get("bundle/manifest.yaml")
         if att is not None and manifest.is_file() and hashlib.sha256(manifest.read_bytes()).hexdigest() != att.sha256:
             notes.append("bundle differs: manifest.yaml is not the recorded one")
+    att = plan.header.attachments.get(CALIBRATION_ATTACHMENT)
+    if att is not None and surfaces is not None and calibration_bytes(surfaces) != att.data:
+        notes.append("calibration differs from the recorded one: the controller is told other surfaces")
     desc_sha = hashlib.sha256(description_bytes()).hexdigest()
     if run.get("robot_description_sha256") != desc_sha:
         notes.append("robot description differs from the recorded one (sha256): limits, gains, kinematics may differ")

@@ -9,9 +9,29 @@
     shs-run --backend g1 --network-interface eth0      # the robot (debug mode, domain 0); see docs/g1_backend.md
     shs-run --backend sim --record run.mcap            # record every tick (or --record DIR/: a timestamped file)
     shs-run --backend replay --recording run.mcap      # replay it through the runner; compare the commands
+    shs-run --backend sim --calibration cal.yaml       # the main job on a stored surface calibration
+    shs-run --backend g1 --controller policy --bundle B --calibration cal.yaml   # shs-calibrate --backend g1
 
 The CLI is thin: it parses arguments into a `RunConfig`, builds the backend, controller and
 runner, runs, prints the summary and exits non-zero on a fault or an error.
+
+Surface calibration (`--calibration FILE`, or `calibration:` in the config): loaded and checked
+(`calibration.surfaces.check_calibration`: valid, plausible, fresh enough, measured on this
+backend) before anything opens; a refusal is exit 2 naming the file and the key. In the sim
+the main job (bracing) is told the file's surfaces; without a file it measures them first, in
+a lockstep sim episode of its own with the run's placement (`shs_runtime.calibrate`), and a
+failed measurement is exit 1. The policy is told the file's support surface and pushes on its
+task plane; without a file, in the sim only, it gets the scene's nominal geometry (`method:
+nominal`). On the robot, `--controller policy` needs a file (`shs-calibrate --backend g1`).
+A measured calibration holds only at the stance it was measured at: right before ACTIVE, the
+runner's activation gate compares the robot's stance with the file's (`check_stance`; in the
+sim the configured placement too) and refuses a changed one: the robot stays in HOLD, the run
+ends, exit 1. What was used (and whether it was measured now or loaded) is in the summary
+JSON's `calibration` and in a recording (`calibration.yaml`, `shs.run` calibration_origin);
+a replay is told the recorded calibration.
+
+Exit codes: 0 the run completed; 1 it faulted, fell, was refused activation or its calibration
+failed; 2 bad input (a file, an argument, a calibration) or a backend that can not open.
 
 While it runs, every safety verdict change is printed as it happens; on a terminal, Enter (or
 space / 'e' + Enter) is an e-stop, 'r' + Enter an operator reset, 'q' + Enter a stop.
@@ -20,12 +40,15 @@ space / 'e' + Enter) is an e-stop, 'r' + Enter an operator reset, 'q' + Enter a 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import sys
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
+from calibration.surfaces import SurfaceCalibration, check_calibration, check_stance, load_calibration
 from hal.backend import Backend, LockstepBackend
 from hal.errors import ConfigError, NotAvailableError, ShsError
 from hal.g1.config import G1Config
@@ -38,15 +61,25 @@ from policies.controller import Controller
 from policies.dual_policy import SupportReference
 from safety.config import load_safety_config
 from safety.estop import EStopConfig, KeyboardEStop, ZenohEStop
-from shs_runtime.cli.recording import controller_notes, format_replay, plan_replay, repeat_operator, run_info
+from shs_runtime.cli.recording import (
+    ReplayPlan,
+    controller_notes,
+    format_replay,
+    plan_replay,
+    recorded_calibration,
+    repeat_operator,
+    run_info,
+)
 from shs_runtime.eval.replay import ReplayCheck
 from shs_runtime.eval.truth import TruthConfig, TruthSink
-from shs_runtime.runner import Runner, RunnerConfig, RunSummary, TaskFn
+from shs_runtime.runner import ActivationCheck, Evaluator, Runner, RunnerConfig, RunSummary, TaskFn
 from shs_runtime.sinks import Sink, TickRecord
 from shs_runtime.telemetry.config import TelemetryConfig
 from shs_runtime.telemetry.recorder import McapRecorder, format_recording, recording_path
 
 if TYPE_CHECKING:
+    from hal.types import RobotState
+    from shs_runtime.calibrate import Calibration
     from shs_runtime.eval.experiments import MainJob
     from shs_runtime.telemetry.zenoh_sink import ZenohTelemetry
 
@@ -83,6 +116,11 @@ class RunConfig:
     """Record the run to this MCAP file, or to a timestamped file in this directory (docs/recording.md)."""
     recording: str | None = None
     """Backend replay: the recording to play (its run configuration is the replay's default)."""
+    calibration: str | None = None
+    """Surface calibration file (`shs-calibrate`), checked before anything opens. sim: the main job
+    and the policy are told it (without it the main job measures the surfaces first and the policy
+    gets the scene's nominal geometry); g1: required by controller policy. Refused at activation
+    when the robot does not stand as it did when it was measured."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--bundle", type=Path, help="policy bundle directory (with --controller policy)")
     p.add_argument("--support", type=Path, help="TRSO support configuration for the policy's k* (default: T1)")
+    p.add_argument("--calibration", type=Path, metavar="FILE",
+                   help="surface calibration from shs-calibrate (sim: instead of measuring first / the scene's "
+                        "geometry; g1: required by --controller policy)")
     p.add_argument("--duration", type=arg_type(RunConfig, "duration"), help="run time [s] (default: 10)")
     p.add_argument("--config", type=Path, help="YAML file with RunConfig keys (backend, sim, runner...)")
     p.add_argument("--summary-json", type=Path, help="write the run summary as JSON to this file")
@@ -151,6 +192,8 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         cfg = replace(cfg, record=str(args.record))
     if args.recording is not None:
         cfg = replace(cfg, recording=str(args.recording))
+    if args.calibration is not None:
+        cfg = replace(cfg, calibration=str(args.calibration))
     if cfg.controller == "policy" and not cfg.bundle:
         from_file = args.controller is None and args.config is not None
         raise ConfigError("--controller policy needs --bundle DIR",
@@ -268,40 +311,206 @@ def make_backend(cfg: RunConfig) -> Backend:
     raise NotAvailableError(f"backend '{cfg.backend}' is not available; available: {', '.join(BACKENDS)}")
 
 
-def make_controller(cfg: RunConfig) -> tuple[Controller | None, TaskFn | None]:
-    """The ACTIVE controller and its task (None, None: the runner's hold).
+Origin = Literal["measured", "file", "recording", "scene"]
+CALIBRATION_EXPECTED = "a calibration file from shs-calibrate --backend g1"
+
+
+@dataclass
+class CalibrationUse:
+    """The surface calibration a run's controller is told, and where it came from."""
+
+    calibration: SurfaceCalibration
+    origin: Origin
+    """measured: by this run, before it (the main job); file: --calibration; recording: the
+    replayed recording's; scene: the sim scene's nominal geometry (the policy without a file)."""
+    file: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    used: bool = True
+    """False when the controller reads no surfaces (the hold: the file is only checked)."""
+    measurement: dict[str, Any] = field(default_factory=dict)
+    """origin measured: the calibration run (sim and wall time, touches)."""
+
+    @property
+    def source(self) -> str:
+        """How an error names it."""
+        if self.file is not None:
+            return self.file
+        return {"measured": "the calibration measured before this run", "recording": "the recorded calibration",
+                "scene": "the sim scene's geometry"}.get(self.origin, self.origin)
+
+    def summary(self) -> dict[str, Any]:
+        """The summary JSON's `calibration` document (SI units)."""
+        c = self.calibration
+        out: dict[str, Any] = {
+            "origin": self.origin,
+            "file": self.file,
+            "used": self.used,
+            "method": c.method,
+            "backend": c.backend,
+            "robot_id": c.robot_id,
+            "created_utc": c.created_utc,
+            "working_side": c.working_side,
+            "warnings": list(self.warnings),
+        }
+        for which in ("task", "support"):
+            plane = c.task_surface if which == "task" else c.support_surface
+            out[which] = None if plane is None else {
+                "distance_m": plane.distance_m,
+                "normal_H": list(plane.normal_H),
+                "rms_m": plane.rms_m,
+                "repeatability_m": plane.repeatability_m,
+                "points": len(plane.points_H),
+            }
+        if self.measurement:
+            out["measurement"] = dict(self.measurement)
+        out["document"] = c.as_dict()
+        return out
+
+
+class CalibrationFailed(Exception):  # noqa: N818 - reads as the event
+    """The main job's surface calibration did not produce a calibration (exit 1)."""
+
+    def __init__(self, outcome: Calibration, wall_s: float) -> None:
+        self.outcome = outcome
+        self.wall_s = wall_s
+        why = "; ".join(outcome.problems) or "the probe produced nothing to store"
+        super().__init__(f"the main job's surface calibration failed: {why}")
+
+
+def load_checked_calibration(cfg: RunConfig, *, now: dt.datetime | None = None) -> CalibrationUse | None:
+    """`cfg.calibration` loaded and checked for this run (None: no file given).
+
+    Args:
+        now: the time its age is judged at (a replay: when the recording was made).
+
+    Raises:
+        ConfigError: unreadable, invalid, implausible, too old or not measured on this backend
+            (`check_calibration`), or measured for the other working side; names the file and key.
+    """
+    if cfg.calibration is None:
+        return None
+    path = cfg.calibration
+    cal = load_calibration(path)
+    warnings = check_calibration(cal, source=path, needs_task=cfg.controller in ("bracing", "policy"),
+                                 backend=cfg.backend, now=now)
+    side = cfg.sim.scene.working_side
+    if cal.working_side != side:
+        raise ConfigError("the calibration was made for the other working side", source=path, key="working_side",
+                          expected=side, found=cal.working_side)
+    return CalibrationUse(cal, "file", file=path, warnings=warnings, used=cfg.controller != "hold")
+
+
+def measure_main_job(job: MainJob, cfg: RunConfig, *, quiet: bool) -> CalibrationUse:
+    """The main job's surfaces, measured by the surface probe in a lockstep sim episode of its
+    own with the run's placement (the same {H} as the run will latch).
+
+    Raises:
+        CalibrationFailed: the probe aborted, a fit failed or the calibration run faulted.
+    """
+    from shs_runtime.calibrate import sim_calibration
+    from shs_runtime.eval.experiments import probe_config
+
+    if not quiet:
+        print("shs-run: no --calibration: measuring the task and support surfaces first (sim)", flush=True)
+    w0 = time.perf_counter()
+    outcome = sim_calibration(job.sim_config(cfg.sim), probe_config=probe_config("bracing", job.region),
+                              runner_config=replace(cfg.runner, auto_activate=True))
+    wall = time.perf_counter() - w0
+    if outcome.calibration is None:
+        raise CalibrationFailed(outcome, wall)
+    cal = outcome.calibration
+    planes = [p for p in (cal.task_surface, cal.support_surface) if p is not None]
+    rms = max(p.rms_m for p in planes)
+    touches = sum(len(p.points_H) for p in planes)
+    if not quiet:
+        print(f"shs-run: calibrated task {cal.plane('task').distance_m:.3f} m, support "
+              f"{cal.support.distance_m:.3f} m (rms {rms * 1000:.2f} mm, {touches} touches) in "
+              f"{outcome.summary.duration_s:.1f} s sim ({wall:.1f} s wall)", flush=True)
+    measurement = {"sim_time_s": outcome.summary.duration_s, "wall_time_s": wall, "touches": touches,
+                   "peak_force_n": outcome.result.peak_force_n}
+    return CalibrationUse(cal, "measured", measurement=measurement)
+
+
+def stance_check(cfg: RunConfig, use: CalibrationUse | None) -> ActivationCheck | None:
+    """The runner's activation gate for a measured calibration: the robot must stand as it did
+    when the calibration was measured (heading, feet; in the sim the configured placement)."""
+    if use is None or not use.used or use.calibration.stance is None:
+        return None
+    from hal.robot.pinocchio_model import RobotKinematics
+    from policies.stance import stance_of
+
+    cal, source = use.calibration, use.source
+    kin = RobotKinematics.build()
+    placement = (cfg.sim.initial_base_xy, cfg.sim.initial_yaw) if cfg.backend == "sim" else None
+
+    def check(state: RobotState) -> str | None:
+        try:
+            check_stance(cal, stance_of(kin, state, sim_placement=placement), source=source)
+        except ConfigError as exc:
+            return str(exc)
+        return None
+
+    return check
+
+
+def make_controller(
+    cfg: RunConfig, calibration: CalibrationUse | None = None
+) -> tuple[Controller | None, TaskFn | None, CalibrationUse | None]:
+    """The ACTIVE controller, its task and the calibration it is told (None, None, _: the hold).
 
     Called before the backend is built: a refusal (bundle, geometry) comes before anything opens.
+    The policy is told `calibration` when given (its support surface; the task on its task
+    plane), else, in the sim only, the scene's nominal geometry (returned as origin "scene").
 
     Raises:
         ConfigError: the task needs surface geometry that this backend does not have (on any
-            backend but the sim the scene's geometry is not the robot's surroundings), or the
-            bundle does not match the runtime.
+            backend but the sim the scene's geometry is not the robot's surroundings: a
+            calibration file is required), or the bundle does not match the runtime.
         BundleError: the bundle is refused.
     """
     if cfg.controller != "policy":
-        return None, None
-    if cfg.backend != "sim":
+        return None, None, calibration
+    if calibration is None and cfg.backend != "sim":
         raise ConfigError(
-            "the policy task needs the task and support surface geometry from a calibration file, "
-            f"which this build can not load yet; on backend {cfg.backend} the sim scene's geometry is not used",
+            "the policy task needs the task and support surface geometry from a calibration file; "
+            f"on backend {cfg.backend} the sim scene's geometry is not used",
             source="argument",
-            key="--controller",
-            expected="--backend sim, or --controller hold",
-            found="policy",
+            key="--calibration",
+            expected=CALIBRATION_EXPECTED,
+            found="none",
         )
+    sc, r = cfg.sim.scene, cfg.runner
+    assert cfg.bundle is not None
+    control_dt = r.pd_period * r.control_decimation
+    support = support_reference(cfg.support, sc.working_side)
+    if calibration is not None:
+        from policies.task import policy_for_calibration
+
+        controller, task = policy_for_calibration(cfg.bundle, calibration.calibration, working_side=sc.working_side,
+                                                  control_dt=control_dt, pd_period=r.pd_period, support=support)
+        return controller, task, calibration
     from policies.task import SceneSurfaces, policy_for_scene
 
-    sc, r = cfg.sim.scene, cfg.runner
     surfaces = SceneSurfaces(
         task_center=sc.task_surface.center, task_normal=sc.task_surface.normal,
         support_center=sc.support_surface.center, support_normal=sc.support_surface.normal,
         start_xy=cfg.sim.initial_base_xy, start_yaw=cfg.sim.initial_yaw,
     )
-    assert cfg.bundle is not None
-    return policy_for_scene(cfg.bundle, surfaces, working_side=sc.working_side,
-                            control_dt=r.pd_period * r.control_decimation, pd_period=r.pd_period,
-                            support=support_reference(cfg.support, sc.working_side))
+    controller, task = policy_for_scene(cfg.bundle, surfaces, working_side=sc.working_side, control_dt=control_dt,
+                                        pd_period=r.pd_period, support=support)
+    return controller, task, CalibrationUse(controller.config.calibration, "scene")
+
+
+def replay_calibration(cfg: RunConfig, plan: ReplayPlan) -> CalibrationUse | None:
+    """A replay's calibration: the one it is given (judged at the recording's time), else the
+    recorded one (None: the recording has none, or the scene's, rebuilt as the run did)."""
+    if cfg.calibration is not None:
+        when = dt.datetime.fromtimestamp(plan.header.start_time_ns * 1e-9, dt.UTC)
+        return load_checked_calibration(cfg, now=when)
+    cal = recorded_calibration(plan.header)
+    if cal is None:
+        return None
+    return CalibrationUse(cal, "recording", used=cfg.controller != "hold")
 
 
 def evaluation_sinks(backend: Backend, cfg: RunConfig, job: MainJob | None) -> list[Sink]:
@@ -310,8 +519,29 @@ def evaluation_sinks(backend: Backend, cfg: RunConfig, job: MainJob | None) -> l
         return []
     sinks: list[Sink] = [TruthSink(backend, cfg.truth)]
     if job is not None:
-        sinks.append(job.sink(backend))  # after the truth: its episode criteria use the truth's fall
+        sinks.append(ActiveOnly(job.sink(backend)))  # after the truth: its episode criteria use the truth's fall
     return sinks
+
+
+class ActiveOnly:
+    """An `Evaluator` whose results are contributed only when the run reached ACTIVE: a run that
+    ended before (shorter than ramp + hold, refused at activation) has no task to evaluate, and
+    its `summary.task` stays empty."""
+
+    def __init__(self, inner: Evaluator) -> None:
+        self.inner = inner
+        self.active = False
+
+    def publish(self, record: TickRecord) -> None:
+        self.active = self.active or record.mode == "active"
+        self.inner.publish(record)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def contribute(self, summary: RunSummary) -> None:
+        if self.active:
+            self.inner.contribute(summary)
 
 
 def support_reference(path: str | None, working_side: Side) -> SupportReference:
@@ -349,6 +579,7 @@ def format_summary(s: RunSummary) -> str:
             f"{s.truth['pelvis_height_max_m']:.3f} m, "
             f"max foot slip {s.truth['max_foot_slip_m'] * 1000:.1f} mm"
         )
+    lines += format_calibration(s.calibration)
     lines += format_safety(s.safety)
     if s.faults:
         lines.append(f"  faults       {len(s.faults)}:")
@@ -359,6 +590,16 @@ def format_summary(s: RunSummary) -> str:
     if s.error:
         lines.append(f"  error        {s.error}")
     return "\n".join(lines)
+
+
+def format_calibration(cal: dict[str, Any]) -> list[str]:
+    """The summary line of `summary.calibration` (none when no calibration was used)."""
+    if not cal or "method" not in cal:
+        return []
+    planes = ", ".join(f"{w} {cal[w]['distance_m']:.3f} m" for w in ("task", "support") if cal.get(w))
+    where = {"measured": "measured before the run", "file": f"from {cal['file']}", "recording": "the recording's",
+             "scene": "the sim scene's nominal geometry"}.get(cal["origin"], cal["origin"])
+    return [f"  calibration  {cal['method']}, {where}: {planes}" + ("" if cal.get("used", True) else " (not used)")]
 
 
 def format_safety(safety: dict[str, Any], max_events: int = 40) -> list[str]:
@@ -407,6 +648,7 @@ class EventPrinter:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     telemetry = recorder = None
+    use: CalibrationUse | None = None
     try:
         if args.summary_json is not None:
             check_output_path(args.summary_json, "--summary-json")
@@ -422,27 +664,45 @@ def main(argv: list[str] | None = None) -> int:
         job = None
         if cfg.controller == "bracing" and cfg.backend != "sim":
             if args.controller is not None:
-                raise ConfigError("the bracing main job runs in the sim only", source="argument",
-                                  key="--controller", expected="hold or policy with --backend " + cfg.backend)
+                raise ConfigError(
+                    "the bracing main job runs in the sim only (on the robot a task needs a surface "
+                    "calibration: --controller policy --calibration FILE from shs-calibrate --backend g1)",
+                    source="argument", key="--controller", expected="hold or policy with --backend " + cfg.backend)
             cfg = replace(cfg, controller="hold")  # on hardware the default is: ramp, then hold
+        # The calibration file: checked before anything opens (a refusal is exit 2, nothing moved).
+        use = replay_calibration(cfg, plan) if plan is not None else load_checked_calibration(cfg)
+        if use is not None and not args.quiet:
+            for warning in use.warnings:
+                print(f"shs-run: warning: {warning}", flush=True)
+            if not use.used:
+                print(f"shs-run: the {cfg.controller} reads no surfaces: {use.source} is only checked", flush=True)
         if cfg.controller == "bracing":
             from shs_runtime.eval.experiments import MainJob
 
-            job = MainJob()
             keep = args.duration or plan is not None  # a replay lasts as long as its recording
+            if use is None and plan is None:
+                use = measure_main_job(MainJob(), cfg, quiet=args.quiet)
+            job = MainJob(calibration=use.calibration if use is not None else None)  # replay of an older run: nominal
             cfg = replace(cfg, sim=job.sim_config(cfg.sim), duration=cfg.duration if keep else job.duration)
-        controller, task = (job.controller, job.task) if job is not None else make_controller(cfg)
+            controller: Controller | None = job.controller
+            task: TaskFn | None = job.task
+        else:
+            controller, task, use = make_controller(cfg, use)
+        activation_check = stance_check(cfg, use)
         backend = plan.backend if plan is not None else make_backend(cfg)
         sinks: list[Sink] = [] if args.quiet else [EventPrinter()]
         inline = evaluation_sinks(backend, cfg, job)
         if record_path is not None:
-            info = run_info(cfg, backend, controller, region=job.region if job is not None else None)
+            info = run_info(cfg, backend, controller, region=job.region if job is not None else None,
+                            surfaces=use.calibration if use is not None else None,
+                            calibration_origin=use.origin if use is not None else None)
             recorder = McapRecorder(record_path, info)
             sinks.append(recorder.async_sink(wall_clock=info.clock == "wall"))
             for truth_sink in (s for s in inline if isinstance(s, TruthSink)):
                 truth_sink.listeners.append(recorder.add_truth)  # the truth channel, measured once
         if plan is not None:
-            inline.append(ReplayCheck(plan.backend, plan.notes + controller_notes(plan, controller)))
+            notes = controller_notes(plan, controller, use.calibration if use is not None else None)
+            inline.append(ReplayCheck(plan.backend, plan.notes + notes))
         telemetry = open_telemetry(cfg, backend, inline, args)  # before anything moves: a bad endpoint exits 2
         if telemetry is not None:
             sinks.append(telemetry.sink)
@@ -451,7 +711,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"shs-run: telemetry on {', '.join(cfg.telemetry.endpoints or cfg.telemetry.connect)}: "
                       f"subscribe to {cfg.telemetry.key_prefix}/**", flush=True)
         runner = Runner(backend, controller=controller, task=task, config=cfg.runner,
-                        working_side=cfg.sim.scene.working_side, sinks=sinks, inline_sinks=inline)
+                        working_side=cfg.sim.scene.working_side, sinks=sinks, inline_sinks=inline,
+                        activation_check=activation_check)
         if plan is not None:
             plan.backend.on_end = runner.request_stop  # the end of the recording ends the run
             plan.backend.on_operator = repeat_operator(runner)  # e-stops, resets: at their ticks
@@ -463,6 +724,9 @@ def main(argv: list[str] | None = None) -> int:
         summary = _run_with_estops(runner, cfg, quiet=args.quiet, keys=error_keys(ESTOP_FLAGS, "estop.zenoh", args))
         if viewer is not None:
             viewer.close()
+    except CalibrationFailed as exc:
+        print(f"shs-run: error: {exc}", file=sys.stderr)
+        return _calibration_failed(exc, args)
     except ShsError as exc:
         if telemetry is not None:
             telemetry.close()  # the run never started (the runner closes it after a run)
@@ -470,18 +734,17 @@ def main(argv: list[str] | None = None) -> int:
             recorder.discard_if_empty()
         print(f"shs-run: error: {exc}", file=sys.stderr)
         return 2
+    if use is not None:
+        summary.calibration = use.summary()
+    if runner.activation_refused is not None:  # the robot never left HOLD: say why, even with --quiet
+        print(f"shs-run: activation refused: {runner.activation_refused}", file=sys.stderr)
     if recorder is not None:
         summary.sinks["recorder"] = {**summary.sinks.get("recorder", {}), **recorder.stats()}
     g1_frames = getattr(backend, "frames", None)  # the G1 backend's CRC / tick drop counts
     if g1_frames is not None:
         summary.safety.setdefault("frames", {})["backend"] = g1_frames.as_dict()
-    if args.summary_json is not None:
-        try:
-            args.summary_json.parent.mkdir(parents=True, exist_ok=True)
-            args.summary_json.write_text(json.dumps(summary.as_dict(), indent=2, default=str) + "\n")
-        except OSError as exc:
-            print(f"shs-run: error: cannot write {args.summary_json}: {exc.strerror}", file=sys.stderr)
-            return 2
+    if args.summary_json is not None and not write_summary(summary, args.summary_json):
+        return 2
     if not args.quiet:
         print(format_summary(summary))
         if g1_frames is not None:
@@ -498,6 +761,30 @@ def main(argv: list[str] | None = None) -> int:
             print("\n".join(format_replay(summary.replay)))
     failed = summary.fell or bool(summary.faults) or summary.error is not None
     return 1 if failed else 0
+
+
+def write_summary(summary: RunSummary, path: Path) -> bool:
+    """Write the summary JSON; False (and the error printed) when it can not be written."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary.as_dict(), indent=2, default=str) + "\n")
+    except OSError as exc:
+        print(f"shs-run: error: cannot write {path}: {exc.strerror}", file=sys.stderr)
+        return False
+    return True
+
+
+def _calibration_failed(exc: CalibrationFailed, args: argparse.Namespace) -> int:
+    """Exit 1 after a failed main-job calibration: the calibration run's summary, with why."""
+    summary = exc.outcome.summary
+    summary.error = str(exc)
+    summary.calibration = {"origin": "measured", "ok": False, "problems": list(exc.outcome.problems),
+                           "measurement": {"sim_time_s": summary.duration_s, "wall_time_s": exc.wall_s}}
+    if args.summary_json is not None and not write_summary(summary, args.summary_json):
+        return 2
+    if not args.quiet:
+        print(format_summary(summary))
+    return 1
 
 
 def check_output_path(path: Path, key: str) -> None:

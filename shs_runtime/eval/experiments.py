@@ -2,8 +2,16 @@
 
 A trial is one sim run (`Runner` in lockstep) of one controller on one trajectory. Trials
 differ by seed: sensor noise (`SimConfig.noise`), task/support friction (+-10 %) and the
-robot's placement (+-5 mm, +-0.01 rad heading; the controller is told the nominal geometry, so
-this is also its calibration residual).
+robot's placement (+-5 mm, +-0.01 rad heading).
+
+Calibration (`TrialSpec.calibrate`, on by default): before the trial, the surfaces the
+controller uses are measured by the surface probe (`shs_runtime.calibrate.sim_calibration`) in
+a sim episode of their own with the trial's placement (so the same {H}), the probe told only
+the nominal geometry seen from the controller's stance; the controller then gets the measured
+calibration. Its residual against the sim truth is recorded with the trial's metrics
+(`cal_*`). A calibration that fails fails the trial (`failed`, `failure`): it never falls back
+to the nominal geometry. With `calibrate=False` the controller is told the nominal geometry,
+so the placement error is its calibration residual (the behaviour before issue 11).
 
 Measured normal force (evaluation only): the sim-truth contact force of the task surface on
 the working hand, along the task normal (`SimTruth.hand_force`, the role of the paper's
@@ -24,6 +32,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from calibration.surfaces import SurfaceCalibration
 from hal.errors import UnknownNameError
 from hal.robot.description import default_description, quat_to_matrix
 from hal.robot.pinocchio_model import RobotKinematics
@@ -39,7 +48,9 @@ from policies.bracing import (
 )
 from policies.controller import Controller, TaskCommand
 from policies.modular import ModularController
+from policies.probe import ProbeConfig, Which
 from policies.wbkr import yaw_of
+from shs_runtime.calibrate import Calibration, expected_surfaces, sim_calibration
 from shs_runtime.eval import metrics as mt
 from shs_runtime.eval.support import bundled_region, support_reference, surface_calibration
 from shs_runtime.eval.truth import TruthSink
@@ -80,6 +91,12 @@ class TrialSpec:
     cycles: Annotated[int, Range(1, 1000)] = 4
     task_friction: Annotated[float, Range(0.0, 3.0, lo_open=True)] | None = None
     """Task-surface friction coefficient (None: the scene default, 0.6), before randomisation."""
+    calibrate: bool = True
+    """Measure the surfaces first (a `SurfaceProbe` episode with the trial's placement, told only
+    the nominal geometry) and run the controller on the measured calibration; a failed
+    calibration fails the trial. False: the controller is told the nominal geometry."""
+    scene: SceneConfig | None = None
+    """The sim scene before randomisation (None: the default scene)."""
 
     @property
     def key(self) -> str:
@@ -192,7 +209,7 @@ class EvalSink:
 
 def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
     rng = np.random.default_rng(10_000 + spec.seed)
-    scene = SceneConfig()
+    scene = spec.scene or SceneConfig()
     if spec.task_friction is not None:
         scene = dataclasses.replace(
             scene, task_surface=dataclasses.replace(scene.task_surface, friction=spec.task_friction)
@@ -226,19 +243,68 @@ def region_geometry(region_name: str, foot: tuple[float, float]) -> RegionGeomet
     )
 
 
+#: The surfaces each controller reads of its calibration (what a trial measures for it).
+CALIBRATED_SURFACES: dict[str, tuple[Which, ...]] = {
+    "bracing": ("task", "support"),
+    "generic": ("task", "support"),
+    "modular": ("task",),
+    "policy": ("task", "support"),
+}
+
+
+def stance_foot(name: str, region_name: str) -> tuple[float, float]:
+    """Where controller `name` stands for `region_name`: the foot midpoint, world [m]."""
+    if name == "modular":
+        return MODULAR_FOOT_MIDPOINT
+    if name in CONTROLLERS:  # Generic and the policy stand where the region's TRSO solution does
+        return support_reference(bundled_region(region_name), "shs").foot_midpoint_world
+    raise UnknownNameError("controller", name, CONTROLLERS)
+
+
+def nominal_calibration(name: str, region_name: str) -> SurfaceCalibration:
+    """The region's nominal geometry in the {H} of controller `name`'s stance (zero heading)."""
+    return surface_calibration(bundled_region(region_name), stance_foot(name, region_name))
+
+
+def probe_config(name: str, region_name: str, base: ProbeConfig | None = None) -> ProbeConfig:
+    """A probe expecting the region's nominal surfaces from controller `name`'s stance.
+
+    The task surface is touched around the region's task centre; the support surface where the
+    probe's configuration touches it by default (`ProbeConfig().support.centre_H`, chosen for
+    the supporting arm's reach), projected onto the expected plane."""
+    reg = bundled_region(region_name)
+    foot = stance_foot(name, region_name)
+    return expected_surfaces(
+        surface_calibration(reg, foot),
+        task_centre_H=_vec3(world_to_H(reg.task.centre, foot)),
+        base=base,
+    )
+
+
+def _vec3(v: FloatArray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
 def make_controller(
-    name: str, region_name: str, bundle: str | None = None
+    name: str,
+    region_name: str,
+    bundle: str | None = None,
+    calibration: SurfaceCalibration | None = None,
 ) -> tuple[Controller, tuple[float, float], float]:
-    """(controller, foot midpoint [m], time until it takes commands [s]) for a region."""
+    """(controller, foot midpoint [m], time until it takes commands [s]) for a region.
+
+    `calibration`: the surfaces in the {H} of the controller's stance (`stance_foot`), e.g.
+    measured by `calibrate_trial`; None: the region's nominal geometry (`nominal_calibration`).
+    """
     reg = bundled_region(region_name)
     if name in ("bracing", "generic"):
         variant = "shs" if name == "bracing" else "generic"
         ref = support_reference(reg, variant)
-        cal = surface_calibration(reg, ref.foot_midpoint_world)
+        cal = calibration or surface_calibration(reg, ref.foot_midpoint_world)
         ctrl = BracingController(ref, cal, BracingConfig(variant=variant))  # type: ignore[arg-type]
         return ctrl, ref.foot_midpoint_world, ctrl.ready_time
     if name == "modular":
-        cal = surface_calibration(reg, MODULAR_FOOT_MIDPOINT)
+        cal = calibration or surface_calibration(reg, MODULAR_FOOT_MIDPOINT)
         mod = ModularController(cal)
         return mod, MODULAR_FOOT_MIDPOINT, mod.ready_time
     if name == "policy":
@@ -254,7 +320,7 @@ def make_controller(
                 expected="a policy bundle directory",
             )
         ref = support_reference(reg, "shs")
-        cal = surface_calibration(reg, ref.foot_midpoint_world)
+        cal = calibration or surface_calibration(reg, ref.foot_midpoint_world)
         pcfg = DualPolicyConfig(
             calibration=cal,
             support=SupportReference(joint_q=tuple(float(v) for v in ref.q_support)),
@@ -278,13 +344,138 @@ def build_task(spec: TrialSpec, foot: tuple[float, float], ready: float) -> Stat
     return FigureEight(region=geo, force=spec.force, cycles=spec.cycles, t_start=t_start)
 
 
-def run_trial(spec: TrialSpec) -> TrialData:
-    """Run one trial in lockstep and compute its metrics."""
+# ---------------------------------------------------------------------------------------
+# calibration before a trial
+# ---------------------------------------------------------------------------------------
+def surface_truth(cfg: SimConfig, which: Which) -> tuple[FloatArray, float] | None:
+    """The sim scene's plane of the task or support surface in the {H} of `cfg`'s placement:
+    (outward unit normal, d-hat [m]); None when the panel is disabled.
+
+    {H} is the world translated to the configured foot midpoint (on the floor) and turned by
+    the configured heading: n_H = Rz(-yaw) n, d = n . (origin - centre)."""
+    s = cfg.scene.task_surface if which == "task" else cfg.scene.support_surface
+    if not s.enabled:
+        return None
+    n_w = s.unit_normal()
+    origin = np.array([cfg.initial_base_xy[0], cfg.initial_base_xy[1], 0.0])
+    d = float(n_w @ (origin - np.asarray(s.center, dtype=float)))
+    c, sn = np.cos(cfg.initial_yaw), np.sin(cfg.initial_yaw)
+    n_H = np.array([c * n_w[0] + sn * n_w[1], -sn * n_w[0] + c * n_w[1], n_w[2]])
+    return n_H, d
+
+
+def calibration_metrics(out: Calibration, cfg: SimConfig, surfaces: tuple[Which, ...]) -> dict[str, Any]:
+    """The `cal_*` metrics of a calibration run on `cfg` against the sim truth (SI units; NaN
+    where a surface was not measured or is not in the scene).
+
+    Per surface `w` (task, support): ``cal_w_d_err_m`` (d-hat measured - true, at the {H}
+    origin), ``cal_w_patch_err_m`` (the measured plane's offset from the true one along its
+    normal at the centre of the touches; positive: measured in front of the true surface),
+    ``cal_w_normal_err_deg``, ``cal_w_rms_m`` (fit RMS), ``cal_w_repeat_m``,
+    ``cal_w_peak_force_n``, ``cal_w_time_s`` (sim time of that surface), ``cal_w_touches``.
+    Overall: ``cal_ok``, ``cal_peak_force_n``, ``cal_time_s`` (sim time of the episode),
+    ``cal_problems``. The errors are those of the fitted plane even when the fit was refused
+    (`cal_ok` False), for diagnosis."""
+    nan = float("nan")
+    m: dict[str, Any] = {"calibrated": True, "cal_ok": out.ok, "cal_surfaces": list(surfaces)}
+    for which in ("task", "support"):
+        res = out.result.surfaces.get(which)
+        plane = res.fit.plane if res is not None and res.fit is not None else None
+        truth = surface_truth(cfg, which)
+        err = (
+            mt.plane_error(plane.n, plane.distance_m, truth[0], truth[1], np.asarray(plane.points_H))
+            if plane is not None and truth is not None
+            else None
+        )
+        m[f"cal_{which}_d_err_m"] = err.distance_m if err is not None else nan
+        m[f"cal_{which}_patch_err_m"] = err.patch_m if err is not None else nan
+        m[f"cal_{which}_normal_err_deg"] = err.normal_deg if err is not None else nan
+        m[f"cal_{which}_rms_m"] = plane.rms_m if plane is not None else nan
+        m[f"cal_{which}_repeat_m"] = plane.repeatability_m if plane is not None else nan
+        m[f"cal_{which}_peak_force_n"] = res.peak_force_n if res is not None else nan
+        m[f"cal_{which}_time_s"] = res.duration_s if res is not None and res.duration_s > 0 else nan
+        m[f"cal_{which}_touches"] = len(res.touches) if res is not None else 0
+    m["cal_peak_force_n"] = out.result.peak_force_n
+    m["cal_time_s"] = out.summary.duration_s
+    m["cal_problems"] = list(out.problems)
+    return m
+
+
+def calibrate_trial(spec: TrialSpec, sim_cfg: SimConfig) -> tuple[Calibration, dict[str, Any]]:
+    """Measure the surfaces `spec.controller` uses on `sim_cfg` (the trial's placement), the
+    probe told only the nominal geometry from the controller's stance; (outcome, `cal_*` metrics)."""
     import time
 
-    ctrl, foot, ready = make_controller(spec.controller, spec.region, spec.bundle)
-    task = build_task(spec, foot, ready)
+    surfaces = CALIBRATED_SURFACES[spec.controller]
+    w0 = time.perf_counter()
+    out = sim_calibration(sim_cfg, surfaces=surfaces, probe_config=probe_config(spec.controller, spec.region))
+    m = calibration_metrics(out, sim_cfg, surfaces)
+    m["cal_wall_s"] = time.perf_counter() - w0
+    return out, m
+
+
+def failed_trial(spec: TrialSpec, reason: str, extra: dict[str, Any] | None = None) -> TrialData:
+    """A trial that did not run (its calibration failed): no samples, every level unsustained,
+    every error NaN, ``failed`` with the `reason`."""
+    foot = stance_foot(spec.controller, spec.region)
+    task = build_task(spec, foot, 0.0)
+    z3 = np.zeros((0, 3))
+    data = TrialData(
+        spec=spec,
+        t=np.zeros(0),
+        force=np.zeros(0),
+        target_force=np.zeros(0),
+        contact=np.zeros(0, dtype=bool),
+        p_hand=z3,
+        p_target=z3,
+        shoulder=z3,
+        has_cmd=np.zeros(0, dtype=bool),
+        normal_H=np.asarray((spec.scene or SceneConfig()).task_surface.unit_normal()),
+        windows=task.windows(),
+        cycle_starts=task.cycle_starts() if isinstance(task, FigureEight) else [],
+        period=task.period if isinstance(task, FigureEight) else 0.0,
+    )
+    data.metrics = {
+        "final_mode": "not run",
+        "faults": [],
+        "fault_kinds": [],
+        "first_fault_s": None,
+        **_not_run_metrics(data),
+        "failed": True,
+        "failure": reason,
+        **(extra or {}),
+    }
+    return data
+
+
+def _not_run_metrics(d: TrialData) -> dict[str, Any]:
+    """`trial_metrics` of a trial with no samples: nothing sustained, every error NaN."""
+    if d.spec.experiment == "exp1":
+        return trial_metrics(d)
+    nan = float("nan")
+    out: dict[str, Any] = {"fell": False}
+    out |= dict.fromkeys(("e_f", "e_tan", "mean_force", "wobble", "shoulder_rms_speed"), nan)
+    out["contact_fraction"] = 0.0
+    out |= {"has_window": False, "hold_ratio": nan, "success": False, "force_mae": nan, "position_mae": nan}
+    return out
+
+
+def run_trial(spec: TrialSpec) -> TrialData:
+    """Run one trial in lockstep (after calibrating, with `spec.calibrate`) and compute its metrics."""
+    import time
+
+    foot = stance_foot(spec.controller, spec.region)
     sim_cfg = _randomised(spec, foot)
+    cal: SurfaceCalibration | None = None
+    cal_m: dict[str, Any] = {"calibrated": False}
+    if spec.calibrate:
+        outcome, cal_m = calibrate_trial(spec, sim_cfg)
+        if outcome.calibration is None:
+            why = "; ".join(outcome.problems) or "the calibration produced nothing to store"
+            return failed_trial(spec, f"calibration failed: {why}", cal_m)
+        cal = outcome.calibration
+    ctrl, foot, ready = make_controller(spec.controller, spec.region, spec.bundle, calibration=cal)
+    task = build_task(spec, foot, ready)
     backend = SimBackend(sim_cfg)
     n_world = np.asarray(sim_cfg.scene.task_surface.unit_normal())
     sink = EvalSink(backend, task, n_world)
@@ -307,7 +498,7 @@ def run_trial(spec: TrialSpec) -> TrialData:
         "fault_kinds": summary.safety["fault_kinds"],
         "first_fault_s": summary.faults[0]["tick"] * runner.config.pd_period if summary.faults else None,
     }
-    data.metrics = {**faults, **trial_metrics(data)}
+    data.metrics = {**faults, **trial_metrics(data), "failed": False, "failure": "", **cal_m}
     return data
 
 
@@ -375,9 +566,11 @@ def exp_specs(
     regions: tuple[str, ...] | None = None,
     positions: tuple[str, ...] = ("C", "UL", "UR", "LL", "LR"),
     cycles: int = 4,
+    calibrate: bool = True,
 ) -> list[TrialSpec]:
     """All trials of an experiment for one controller; seeds are shared across controllers
-    (trial k of every controller sees the same randomisation: paired comparisons)."""
+    (trial k of every controller sees the same randomisation: paired comparisons).
+    `calibrate`: `TrialSpec.calibrate` of every trial."""
     specs: list[TrialSpec] = []
     if experiment == "exp1":
         for p in positions:
@@ -390,6 +583,7 @@ def exp_specs(
                         trial=k,
                         seed=1000 * (1 + positions.index(p)) + k,
                         bundle=bundle,
+                        calibrate=calibrate,
                     )
                 )
     elif experiment in ("exp2", "transfer"):
@@ -408,6 +602,7 @@ def exp_specs(
                             seed=int(f) * 100 + k + (0 if r == "T1" else 50),
                             bundle=bundle,
                             cycles=cycles,
+                            calibrate=calibrate,
                         )
                     )
     else:
@@ -441,11 +636,16 @@ def run_many(specs: list[TrialSpec], jobs: int = 1, progress: bool = True) -> li
 # ---------------------------------------------------------------------------------------
 @dataclass
 class MainJob:
-    """`shs-run --backend sim` with no arguments: bracing on T1, figure-eight at 25 N."""
+    """`shs-run --backend sim` with no arguments: bracing on T1, figure-eight at 25 N.
+
+    `calibration`: the surfaces in {H} of the bracing stance on `region` (e.g. measured by
+    `shs_runtime.calibrate.sim_calibration` with `probe_config("bracing", region)` on the run's
+    sim config); None: the region's nominal geometry."""
 
     force: float = 25.0
     region: str = "T1"
     cycles: int = 4
+    calibration: SurfaceCalibration | None = None
     spec: TrialSpec = field(init=False)
     controller: Controller = field(init=False)
     task: FigureEight = field(init=False)
@@ -459,8 +659,9 @@ class MainJob:
             force=self.force,
             randomise=False,
             cycles=self.cycles,
+            calibrate=self.calibration is not None,
         )
-        self.controller, self.foot, ready = make_controller("bracing", self.region)
+        self.controller, self.foot, ready = make_controller("bracing", self.region, calibration=self.calibration)
         task = build_task(self.spec, self.foot, ready)
         assert isinstance(task, FigureEight)
         self.task = task

@@ -258,3 +258,39 @@ def episode_success(  # noqa: PLR0917 - the paper's criteria take these six sign
 def d_med(k_star: FloatArray, k_med: FloatArray) -> float:
     """d_med = ||k* - k*_med||_2 in the 18-D WBKR space [m]."""
     return float(np.linalg.norm(np.asarray(k_star, dtype=float) - np.asarray(k_med, dtype=float)))
+
+
+# ---------------------------------------------------------------------------------------
+# Surface calibration
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlaneError:
+    """A measured plane ``n . p + d = 0`` against the true one (both in {H})."""
+
+    distance_m: float
+    """d-hat error, measured minus true [m] (at the {H} origin)."""
+    normal_deg: float
+    """Angle between the measured and the true normals [deg]."""
+    patch_m: float
+    """Offset of the measured plane from the true one along the true normal, at the centre of
+    the touched points (where the hands act) [m]; NaN without points."""
+
+
+def plane_error(
+    n_meas: FloatArray,
+    d_meas: float,
+    n_true: FloatArray,
+    d_true: float,
+    points: FloatArray | None = None,
+) -> PlaneError:
+    """How far a measured plane is from the true one (unit normals; `points` on the measured plane)."""
+    nm = np.asarray(n_meas, dtype=float)
+    nt = np.asarray(n_true, dtype=float)
+    nm, nt = nm / np.linalg.norm(nm), nt / np.linalg.norm(nt)
+    angle = float(np.degrees(np.arccos(np.clip(float(nm @ nt), -1.0, 1.0))))
+    patch = float("nan")
+    if points is not None and np.asarray(points).size:
+        c = np.asarray(points, dtype=float).reshape(-1, 3).mean(axis=0)
+        c = c - (float(nm @ c) + d_meas) * nm  # onto the measured plane
+        patch = float(nt @ c + d_true)
+    return PlaneError(distance_m=float(d_meas - d_true), normal_deg=angle, patch_m=patch)

@@ -213,6 +213,7 @@ def exp1_summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 "max_sustained_1s_n": float(np.max([t["max_sustained_1s"] for t in trials])),
                 "trials": len(trials),
                 "falls": int(sum(bool(t["fell"]) for t in trials)),
+                "failed": int(sum(bool(t.get("failed", False)) for t in trials)),
             }
     return summary
 
@@ -225,7 +226,11 @@ def exp2_summary(rows: list[dict[str, Any]], experiment: str = "exp2") -> dict[s
         if r["experiment"] == experiment:
             groups.setdefault((r["controller"], r["region"], float(r["force"])), []).append(r)
     for (c, reg, f), trials in sorted(groups.items()):
-        ent: dict[str, Any] = {"n": len(trials), "falls": int(sum(bool(t["fell"]) for t in trials))}
+        ent: dict[str, Any] = {
+            "n": len(trials),
+            "falls": int(sum(bool(t["fell"]) for t in trials)),
+            "failed": int(sum(bool(t.get("failed", False)) for t in trials)),
+        }
         for k in ("e_f", "e_tan", "wobble", "shoulder_rms_speed", "hold_ratio", "contact_fraction", "mean_force"):
             v = np.array([t[k] for t in trials], dtype=float)
             ent[k] = {
@@ -235,6 +240,52 @@ def exp2_summary(rows: list[dict[str, Any]], experiment: str = "exp2") -> dict[s
             }
         ent["success_rate"] = float(np.mean([bool(t["success"]) for t in trials]))
         out.setdefault(c, {}).setdefault(reg, {})[f"{f:g}"] = ent
+    return out
+
+
+def _finite(rows: list[dict[str, Any]], key: str, scale: float = 1.0, absolute: bool = True) -> list[float]:
+    out = []
+    for r in rows:
+        v = r.get(key)
+        if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
+            out.append(scale * (abs(v) if absolute else v))
+    return out
+
+
+def calibration_summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per "<experiment>/<controller>", the surface calibrations of its trials (rows with
+    ``calibrated``): how many, how many failed (and why), and per surface the largest distance
+    error (|plane offset| at the touched patch, `cal_*_patch_err_m`) and its median [mm], the
+    largest d-hat error (at the {H} origin) [mm], normal error [deg], peak contact force [N] and
+    calibration time (sim) [s]."""
+    out: dict[str, dict[str, Any]] = {}
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        if r.get("calibrated"):
+            groups.setdefault(f"{r['experiment']}/{r['controller']}", []).append(r)
+    for k, trials in sorted(groups.items()):
+        ent: dict[str, Any] = {
+            "trials": len(trials),
+            "failed": int(sum(bool(t.get("failed", False)) for t in trials)),
+            "failures": sorted({str(t.get("failure", "")) for t in trials if t.get("failed")}),
+        }
+        for w in ("task", "support"):
+            d = _finite(trials, f"cal_{w}_patch_err_m", 1000.0)
+            if not d:
+                continue
+            dh = _finite(trials, f"cal_{w}_d_err_m", 1000.0)
+            n = _finite(trials, f"cal_{w}_normal_err_deg")
+            f = _finite(trials, f"cal_{w}_peak_force_n")
+            ts = _finite(trials, f"cal_{w}_time_s")
+            ent[w] = {
+                "distance_err_max_mm": max(d),
+                "distance_err_median_mm": float(np.median(d)),
+                "d_hat_err_max_mm": max(dh) if dh else float("nan"),
+                "normal_err_max_deg": max(n) if n else float("nan"),
+                "peak_force_max_n": max(f) if f else float("nan"),
+                "time_max_s": max(ts) if ts else float("nan"),
+            }
+        out[k] = ent
     return out
 
 
@@ -386,8 +437,14 @@ def write_report(out: Path, wall: dict[str, float] | None = None) -> Path:
     e2 = exp2_summary(rows, "exp2")
     tr = exp2_summary(rows, "transfer")
     cmp = generic_vs_shs(e2)
+    cal = calibration_summary(rows)
     (out / "summary.json").write_text(
-        json.dumps({"exp1": e1, "exp2": e2, "transfer": tr, "generic_vs_shs": cmp}, indent=1, default=float) + "\n"
+        json.dumps(
+            {"exp1": e1, "exp2": e2, "transfer": tr, "generic_vs_shs": cmp, "calibration": cal},
+            indent=1,
+            default=float,
+        )
+        + "\n"
     )
     if e1:
         plot_exp1(e1, out / "fig5a_exp1_capability.png")
@@ -420,7 +477,14 @@ def write_report(out: Path, wall: dict[str, float] | None = None) -> Path:
                 else:
                     cells.append("-")
             falls = sum(by[p]["falls"] for p in by)
-            L.append(f"| {c} (sim) | " + " | ".join(cells) + f" | {falls} |")
+            failed = sum(by[p].get("failed", 0) for p in by)
+            L.append(
+                f"| {c} (sim) | "
+                + " | ".join(cells)
+                + f" | {falls}"
+                + (f" ({failed} not run)" if failed else "")
+                + " |"
+            )
         ps = PAPER_EXP1["SHS"]
         assert isinstance(ps, dict)
         L.append("| paper SHS (hw) | " + " | ".join(f"{ps[p]} N" for p in ("C", "UL", "UR", "LL", "LR")) + " | |")
@@ -515,6 +579,40 @@ def write_report(out: Path, wall: dict[str, float] | None = None) -> Path:
                         f"{_fmt(e['hold_ratio']['mean'], 1, 2)} | {e['falls']} |"
                     )
         L += ["", "Paper (hw): over 10-55 N, e_f 5.2-6.2 N and e_tan 2.8-3.4 cm across T1-T3.", ""]
+    if cal:
+        L += [
+            "## Surface calibration before the trials",
+            "",
+            "Each trial's surfaces measured by the probe on the trial's placement (told only the nominal",
+            "geometry), against the sim truth: largest distance error at the touched patch [mm] (median),",
+            "largest normal error [deg], largest contact force [N], longest time per surface (sim) [s].",
+            "A failed calibration",
+            "fails its trial (not run: counted as no level sustained, no success).",
+            "",
+            "| trials | calibrated | failed | task d err | task normal | support d err | support normal "
+            "| peak force | time/surface |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for k, ent in cal.items():
+            t, s_ = ent.get("task", {}), ent.get("support", {})
+
+            def _d(e: dict[str, Any]) -> str:
+                if not e:
+                    return "-"
+                return f"{_fmt(e['distance_err_max_mm'], 1, 2)} ({_fmt(e['distance_err_median_mm'], 1, 2)})"
+
+            force = max([e["peak_force_max_n"] for e in (t, s_) if e] or [float("nan")])
+            tmax = max([e["time_max_s"] for e in (t, s_) if e] or [float("nan")])
+            nt = _fmt(t.get("normal_err_max_deg", np.nan), 1, 2)
+            ns = _fmt(s_.get("normal_err_max_deg", np.nan), 1, 2)
+            L.append(
+                f"| {k} | {ent['trials']} | {ent['failed']} | {_d(t)} | {nt} | {_d(s_)} | {ns} "
+                f"| {_fmt(force)} | {_fmt(tmax)} |"
+            )
+        fails = [(k, f) for k, ent in cal.items() for f in ent["failures"]]
+        if fails:
+            L += ["", "Failed calibrations:", ""] + [f"- {k}: {f}" for k, f in fails]
+        L.append("")
     if wall:
         L += ["## Wall time", ""] + [f"- {k}: {v:.0f} s" for k, v in wall.items()] + [""]
     L += ["Plots: `fig5a_exp1_capability.png`, `fig5b_exp2_errors.png`, `fig6_traces_55N.png`.", ""]
