@@ -378,6 +378,65 @@ def solve_arm_ik(
     return qa
 
 
+def solve_bow(
+    kin: RobotKinematics,
+    arm: _Arm,
+    q_base: FloatArray,
+    target: FloatArray,
+    axis: FloatArray,
+    *,
+    lean: float,
+    waist_weight: float,
+    com_y_weight: float | None = None,
+    limit_margin: float = 0.03,
+    max_nfev: int = 200,
+) -> FloatArray:
+    """A bow that brings `arm`'s cap centre to `target` with its push axis along `axis`, feet
+    flat, the CoM `lean` ahead of the foot midpoint: symmetric hip pitch, knee and ankle pitch,
+    the waist pitch and the arm are solved (least squares, offline), the rest stays at `q_base`.
+
+    Args:
+        waist_weight: how strongly the waist pitch stays at `q_base`'s [1/rad].
+        com_y_weight: also keep the CoM on the sagittal plane with this weight (None: free).
+        limit_margin: solved joints stay this far inside their limits [rad].
+    """
+    desc = kin.desc
+    j = desc.joint_index
+    pairs = [(j(f"left_{n}"), j(f"right_{n}")) for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint")]
+    waist = j("waist_pitch_joint")
+
+    def unpack(x: FloatArray) -> FloatArray:
+        q = q_base.copy()
+        for k, (a, b) in enumerate(pairs):
+            q[a] = q[b] = x[k]
+        q[waist] = x[3]
+        q[arm.idx] = x[4:11]
+        return q
+
+    x0 = np.concatenate([[q_base[a] for a, _ in pairs], [q_base[waist]], q_base[arm.idx]])
+    sel = [a for a, _ in pairs] + [waist] + list(arm.idx)
+    lo, hi = desc.q_lower[sel] + limit_margin, desc.q_upper[sel] - limit_margin
+
+    def residual(x: FloatArray) -> FloatArray:
+        q = unpack(x)
+        qp = place_flat(kin, q)
+        oMf = kin.data.oMf[arm.tip_id]
+        c = kin.com(qp)
+        com = [10.0 * (c[0] - lean)] if com_y_weight is None else [10.0 * (c[0] - lean), com_y_weight * c[1]]
+        return np.concatenate(
+            [
+                10.0 * (oMf.translation - target),
+                1.0 * (oMf.rotation @ arm.push_axis - axis),
+                com,
+                0.02 * (x - x0),
+                [waist_weight * (x[3] - x0[3])],
+            ]
+        )
+
+    sol = least_squares(residual, np.clip(x0, lo + 1e-6, hi - 1e-6), bounds=(lo, hi), max_nfev=max_nfev)
+    return unpack(sol.x)
+
+
 @dataclass(frozen=True)
 class BracingDiagnostics:
     """What the controller believes at the last tick (for logs and tests)."""
@@ -500,50 +559,11 @@ class BracingController:
         """A posture with the supporting hand `gap` off its contact point and the CoM
         `lean_bow` ahead of the foot midpoint (feet flat): reachable without support."""
         cfg = self.cfg
-        s = self.arms[self.support_side]
         target = self._tip_target_on("support", np.asarray(self.ref.support_point_H, dtype=float), gap)
-        axis = -self.cal.support.n
-        j = self.desc.joint_index
-        legs = [
-            (f"{side}_{n}")
-            for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint")
-            for side in ("left", "right")
-        ]
-        leg_pairs = [(j(f"left_{n}"), j(f"right_{n}")) for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint")]
-        waist = j("waist_pitch_joint")
-        del legs
-
-        def unpack(x: FloatArray) -> FloatArray:
-            q = q_ready.copy()
-            for k, (a, b) in enumerate(leg_pairs):
-                q[a] = q[b] = x[k]
-            q[waist] = x[3]
-            q[s.idx] = x[4:11]
-            return q
-
-        x0 = np.concatenate([[q_ready[a] for a, _ in leg_pairs], [q_ready[waist]], q_ready[s.idx]])
-        sel = [a for a, _ in leg_pairs] + [waist] + list(s.idx)
-        lo, hi = self.desc.q_lower[sel] + 0.03, self.desc.q_upper[sel] - 0.03
-
-        def residual(x: FloatArray) -> FloatArray:
-            q = unpack(x)
-            qp = place_flat(self.kin, q)
-            oMf = self.kin.data.oMf[s.tip_id]
-            c = self.kin.com(qp)
-            return np.concatenate(
-                [
-                    10.0 * (oMf.translation - target),
-                    1.0 * (oMf.rotation @ s.push_axis - axis),
-                    [10.0 * (c[0] - cfg.lean_bow)],
-                    0.02 * (x - x0),
-                    # Bow at the hips, not the waist: the waist pitch motor would carry the
-                    # cantilevered trunk (thermal derate within ~3 s in the sim).
-                    [cfg.bow_waist_weight * (x[3] - x0[3])],
-                ]
-            )
-
-        sol = least_squares(residual, np.clip(x0, lo + 1e-6, hi - 1e-6), bounds=(lo, hi), max_nfev=200)
-        return unpack(sol.x)
+        # Bow at the hips, not the waist: the waist pitch motor would carry the cantilevered
+        # trunk (thermal derate within ~3 s in the sim).
+        return solve_bow(self.kin, self.arms[self.support_side], q_ready, target, -self.cal.support.n,
+                         lean=cfg.lean_bow, waist_weight=cfg.bow_waist_weight)
 
     # -- runtime -------------------------------------------------------------------------
     def _reset_runtime(self, q_start: FloatArray) -> None:

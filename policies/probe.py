@@ -37,7 +37,6 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
 
 from calibration.fit import FitLimits, PlaneFit, Touch, fit_plane
 from calibration.surfaces import Stance
@@ -47,7 +46,7 @@ from hal.robot.pinocchio_model import RobotKinematics
 from hal.robot.statics import solve_standing_statics
 from hal.schema import Range, check_declared, require
 from hal.types import JointTargets, RobotState
-from policies.bracing import add_tip_frames, make_arm, place_flat, solve_arm_ik, state_in_H
+from policies.bracing import add_tip_frames, make_arm, place_flat, solve_arm_ik, solve_bow, state_in_H
 from policies.controller import ControllerContext, TaskCommand, check_working_side
 from policies.hold import GainScale
 from policies.stance import stance_of
@@ -383,48 +382,15 @@ class SurfaceProbe:
         )
 
     def _solve_posture(self, arm: Any, target: FloatArray, axis: FloatArray) -> FloatArray:
-        """Legs (symmetric), waist pitch and the probing arm: sphere at `target`, hand axis along
-        `axis`, the CoM `lean` ahead of the foot midpoint (feet flat, no support)."""
-        j = self.desc.joint_index
-        pairs = [(j(f"left_{n}"), j(f"right_{n}")) for n in ("hip_pitch_joint", "knee_joint", "ankle_pitch_joint")]
-        waist = j("waist_pitch_joint")
-        q0 = self.pose
-
-        def unpack(x: FloatArray) -> FloatArray:
-            q = q0.copy()
-            for k, (a, b) in enumerate(pairs):
-                q[a] = q[b] = x[k]
-            q[waist] = x[3]
-            q[arm.idx] = x[4:11]
-            return q
-
-        x0 = np.concatenate([[q0[a] for a, _ in pairs], [q0[waist]], q0[arm.idx]])
-        sel = [a for a, _ in pairs] + [waist] + list(arm.idx)
-        lo, hi = self.desc.q_lower[sel] + 0.05, self.desc.q_upper[sel] - 0.05
-
-        def residual(x: FloatArray) -> FloatArray:
-            q = unpack(x)
-            qp = place_flat(self.kin, q)
-            oMf = self.kin.data.oMf[arm.tip_id]
-            com = self.kin.com(qp)
-            return np.concatenate(
-                [
-                    10.0 * (oMf.translation - target),
-                    1.0 * (oMf.rotation @ arm.push_axis - axis),
-                    [10.0 * (com[0] - self.cfg.lean), 10.0 * com[1]],
-                    0.02 * (x - x0),
-                    [0.5 * (x[3] - x0[3])],  # bow at the hips: the waist pitch motor is small
-                ]
-            )
-
-        sol = least_squares(residual, np.clip(x0, lo + 1e-6, hi - 1e-6), bounds=(lo, hi), max_nfev=300)
-        return unpack(sol.x)
+        """The probing bow (no support): the CoM `lean` ahead of the foot midpoint and on the
+        sagittal plane; bow at the hips: the waist pitch motor is small."""
+        return solve_bow(self.kin, arm, self.pose, target, axis, lean=self.cfg.lean, waist_weight=0.5,
+                         com_y_weight=10.0, limit_margin=0.05, max_nfev=300)
 
     # -- runtime state -------------------------------------------------------------------
     def _reset_runtime(self, q_start: FloatArray) -> None:
         self.t = 0.0
         self.yaw0 = 0.0
-        self.q_start = np.array(q_start)
         self.plan_k = 0
         self.point_k = 0
         self.phase = Phase.POSTURE
@@ -448,7 +414,6 @@ class SurfaceProbe:
         self.f_raw_joint = np.zeros(3)
         self.j_sigma_min = 1.0
         self.f_n = 0.0
-        self.unexplained = 0.0
         self.dwell_acc: list[FloatArray] = []
         self.dwell_late: list[FloatArray] = []
         self.dwell_late_f: list[float] = []
@@ -524,7 +489,8 @@ class SurfaceProbe:
         del command  # the probe has no task
         self.t += self.dt
         qp = state_in_H(self.kin, np.asarray(state.q), np.asarray(state.imu_quat), self.yaw0)
-        pin.forwardKinematics(self.kin.model, self.kin.data, qp)
+        # One kinematics pass per tick: joint placements and Jacobians, then the frames.
+        pin.computeJointJacobians(self.kin.model, self.kin.data, qp)
         pin.updateFramePlacements(self.kin.model, self.kin.data)
         plan = self._plan_now
         with self._lock:
@@ -559,7 +525,6 @@ class SurfaceProbe:
         arm = self.arms[plan.side]
         model, data = self.kin.model, self.kin.data
         g = pin.computeGeneralizedGravity(model, data, qp)[arm.vidx]
-        pin.computeJointJacobians(model, data, qp)
         J = pin.getFrameJacobian(model, data, arm.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, arm.vidx]
         r = np.asarray(state.tau_est)[arm.idx] - g  # = -J^T F on the hand (quasi-static)
         raw, *_ = np.linalg.lstsq(J.T, -r, rcond=None)
@@ -593,7 +558,7 @@ class SurfaceProbe:
         q_ref = self.pose.copy()
         if plan is None or self.phase is Phase.DONE:
             self.f_n = 0.0
-            return self._blend_home(q_ref)
+            return q_ref
         arm = self.arms[plan.side]
         self._measure(state, qp, plan)
         winding = np.asarray(state.temperature)[:, 1]
@@ -606,7 +571,7 @@ class SurfaceProbe:
         surf = self.result.surfaces[plan.which]
         surf.peak_force_n = max(surf.peak_force_n, self.f_n, 0.0)
         if self.result.aborted is None:
-            why = self._check(plan, hand, f_mag)
+            why = self._check(plan, f_mag)
             if why is not None:
                 self._abort(why, qp)
         if self.phase is Phase.RETURN:
@@ -739,7 +704,7 @@ class SurfaceProbe:
         """Pattern point index of touch `k` (the last touch repeats the first)."""
         return 0 if k == len(plan.points) - 1 else k
 
-    def _check(self, plan: _Plan, hand: FloatArray, f_mag: float) -> str | None:
+    def _check(self, plan: _Plan, f_mag: float) -> str | None:
         """Why the probe must stop now (None: carry on)."""
         c = self.cfg
         if self.phase is not Phase.COOL and self.hottest_c > c.max_winding_c:
@@ -805,9 +770,6 @@ class SurfaceProbe:
             self.result.done = True
             return
         self._begin_surface()
-
-    def _blend_home(self, q_ref: FloatArray) -> FloatArray:
-        return q_ref
 
     def telemetry(self) -> Mapping[str, Any] | None:
         s = self._status

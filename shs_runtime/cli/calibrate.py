@@ -49,10 +49,17 @@ from hal.g1.config import G1Config
 from hal.schema import MaxLen, arg_type, from_dict, load_yaml
 from hal.sim.backend import SimConfig
 from policies.probe import ProbeConfig, ProbeStatus, SurfaceProbe, Which
-from safety.config import load_safety_config
 from safety.estop import EStopConfig, KeyboardEStop, ZenohEStop
 from shs_runtime.calibrate import Calibration, calibrate, plan_duration
-from shs_runtime.cli.run import ESTOP_FLAGS, RunConfig, _validate_flags, check_output_path, error_keys, make_backend
+from shs_runtime.cli.run import (
+    ESTOP_FLAGS,
+    RunConfig,
+    check_output_path,
+    error_keys,
+    g1_args,
+    make_backend,
+    safety_args,
+)
 from shs_runtime.runner import Runner, RunnerConfig
 from shs_runtime.sinks import TickRecord
 
@@ -171,29 +178,8 @@ def resolve_config(args: argparse.Namespace) -> Plan:
             where = f"sim.initial_base_xy of {args.config}"
         x, y = sim.initial_base_xy
         placement = f"sim foot midpoint ({x:+.3f}, {y:+.3f}) m world, yaw {sim.initial_yaw:+.3f} rad ({where})"
-    g1 = cfg.g1
-    if args.network_interface is not None:
-        g1 = replace(g1, network_interface=args.network_interface)
-    if args.domain_id is not None:
-        g1 = replace(g1, domain_id=args.domain_id)
-    _validate_flags(g1, {"network_interface": "--network-interface", "domain_id": "--domain-id"}, args.config)
-    runner = cfg.runner
-    if args.safety_config is not None:
-        runner = replace(runner, safety=load_safety_config(args.safety_config))
-    estop = cfg.estop
-    if args.no_keyboard:
-        estop = replace(estop, keyboard=False)
-    z = estop.zenoh
-    if args.estop_zenoh:
-        z = replace(z, enabled=True)
-    if args.estop_key is not None:
-        z = replace(z, key=args.estop_key)
-    if args.zenoh_connect:
-        z = replace(z, connect=tuple(args.zenoh_connect))
-    if args.zenoh_listen:
-        z = replace(z, listen=tuple(args.zenoh_listen))
-    _validate_flags(z, ESTOP_FLAGS, args.config)
-    cfg = replace(cfg, sim=sim, g1=g1, runner=runner, estop=replace(estop, zenoh=z))
+    runner, estop = safety_args(cfg.runner, cfg.estop, args)
+    cfg = replace(cfg, sim=sim, g1=g1_args(cfg.g1, args), runner=runner, estop=estop)
     interactive = not args.non_interactive and _isatty(sys.stdin)
     return Plan(config=cfg, out=out, interactive=interactive, placement=placement)
 

@@ -206,13 +206,17 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         sim = replace(sim, realtime=True)
     if args.seed is not None:
         sim = replace(sim, seed=args.seed)
-    g1 = cfg.g1
+    return _safety_args(replace(cfg, sim=sim, g1=g1_args(cfg.g1, args), viewer=cfg.viewer or args.viewer), args)
+
+
+def g1_args(g1: G1Config, args: argparse.Namespace) -> G1Config:
+    """--network-interface and --domain-id on top of the config file's `g1` section."""
     if args.network_interface is not None:
         g1 = replace(g1, network_interface=args.network_interface)
     if args.domain_id is not None:
         g1 = replace(g1, domain_id=args.domain_id)
     _validate_flags(g1, {"network_interface": "--network-interface", "domain_id": "--domain-id"}, args.config)
-    return _safety_args(replace(cfg, sim=sim, g1=g1, viewer=cfg.viewer or args.viewer), args)
+    return g1
 
 
 def _validate_flags(section: Any, flags: dict[str, str], config: Path | None) -> None:
@@ -230,10 +234,16 @@ def _validate_flags(section: Any, flags: dict[str, str], config: Path | None) ->
 
 def _safety_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
     """--safety-config and the e-stop flags on top of the config file."""
-    runner = cfg.runner
+    runner, estop = safety_args(cfg.runner, cfg.estop, args)
+    return _telemetry_args(replace(cfg, runner=runner, estop=estop), args)
+
+
+def safety_args(
+    runner: RunnerConfig, estop: EStopConfig, args: argparse.Namespace
+) -> tuple[RunnerConfig, EStopConfig]:
+    """--safety-config and the e-stop flags on top of the config file's sections."""
     if args.safety_config is not None:
         runner = replace(runner, safety=load_safety_config(args.safety_config))
-    estop = cfg.estop
     if args.no_keyboard:
         estop = replace(estop, keyboard=False)
     z = estop.zenoh
@@ -246,7 +256,7 @@ def _safety_args(cfg: RunConfig, args: argparse.Namespace) -> RunConfig:
     if args.zenoh_listen:
         z = replace(z, listen=tuple(args.zenoh_listen))
     _validate_flags(z, ESTOP_FLAGS, args.config)
-    return _telemetry_args(replace(cfg, runner=runner, estop=replace(estop, zenoh=z)), args)
+    return runner, replace(estop, zenoh=z)
 
 
 ESTOP_FLAGS = {"key": "--estop-key", "connect": "--zenoh-connect", "listen": "--zenoh-listen"}
