@@ -4,6 +4,8 @@
     shs-eval exp2 --controller generic --out results/          # Exp. 2, 5 forces x 3 trials
     shs-eval transfer --controller bracing --out results/      # T2/T3 at 10-55 N
     shs-eval report --out results/                             # re-render report.md + plots
+    shs-eval exp2 --task-friction 0.45 --out results/          # a friction sweep point (its own table)
+    shs-eval report --out results/ --baseline docs/results/before_issue13   # an earlier run beside
     shs-eval exp2 --executor ray --address ray://127.0.0.1:10001 --out results/   # trials on a Ray cluster
 
 Executors (`shs_runtime.eval.executors`): `--executor local` (the default) runs `--jobs` sim
@@ -14,9 +16,12 @@ for the same seeds wherever the trials run. Ray's ports are open to anyone who c
 them and hold the cluster's token: bind the head to loopback or keep it on a trusted network
 (docs/experiments.md, "Running the experiments on a Ray cluster").
 
-Each run writes ``<exp>_<controller>.json/.csv`` and re-renders ``report.md`` and the PNG plots
+Each run writes ``<exp>_<controller>.json/.csv`` (``<exp>_<controller>_mu<MU>`` with
+``--task-friction``: the report's friction sweep) and re-renders ``report.md`` and the PNG plots
 from every table in the output directory (so running several controllers into one directory
 builds up the comparison, with the Generic-vs-SHS statistics once both are there).
+`--baseline DIR` shows another results directory's tables beside, its controllers labelled
+``<controller> (<label>)``.
 
 Calibration: every trial measures the surfaces its controller uses first (the surface probe in
 a sim episode of its own, with the trial's randomised placement; `TrialSpec.calibrate`), so
@@ -51,7 +56,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from hal.errors import ConfigError, ShsError
-from hal.schema import Range, from_dict, parse_json, read_text, require
+from hal.schema import MaxLen, Range, from_dict, parse_json, read_text, require
 from shs_runtime.eval.executors import EXECUTORS, ExecutorName, make_executor, parse_address
 from shs_runtime.eval.experiments import CONTROLLERS, exp_specs, run_many
 from shs_runtime.eval.report import plot_traces, write_report, write_tables
@@ -84,6 +89,11 @@ class EvalConfig:
     task_friction: Annotated[float, Range(0.0, 3.0, lo_open=True)] | None = None
     """Task-surface friction coefficient before the per-trial randomisation (None: the scene's
     0.3); the controllers keep their nominal friction model (a friction sweep)."""
+    baseline: str | None = None
+    """Another results directory shown beside these results in the report (e.g. the committed
+    `docs/results/before_issue13`)."""
+    baseline_label: Annotated[str, MaxLen(64)] | None = None
+    """The baseline's name in the report's tables (default: its directory's name)."""
 
     def validate(self, source: str) -> None:
         out = Path(self.out)
@@ -94,6 +104,24 @@ class EvalConfig:
             key="out",
             expected="an output directory",
             found=self.out,
+        )
+        if self.baseline is not None:
+            base = Path(self.baseline)
+            require(
+                base.is_dir() and (any(base.glob("exp*_*.json")) or any(base.glob("transfer_*.json"))),
+                "no result tables in the baseline directory",
+                source=source,
+                key="baseline",
+                expected="a directory with shs-eval result tables (<experiment>_<controller>.json)",
+                found=self.baseline,
+            )
+        require(
+            self.baseline_label is None or self.baseline is not None,
+            "--baseline-label names a --baseline",
+            source=source,
+            key="baseline_label",
+            expected="--baseline DIR with it",
+            found=self.baseline_label,
         )
         if self.executor == "ray":
             require(
@@ -139,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tell the controllers the nominal surface geometry instead of measuring it before each trial")
     p.add_argument("--task-friction", type=float, metavar="MU",
                    help="task-surface friction before randomisation (default: the scene's 0.3)")
+    p.add_argument("--baseline", type=Path, metavar="DIR",
+                   help="another results directory to show beside these in the report")
+    p.add_argument("--baseline-label", metavar="NAME", help="the baseline's name in the tables (default: DIR's name)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -157,6 +188,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         "quick": args.quick,
         "calibrate": args.calibrate,
         "task_friction": args.task_friction,
+        "baseline": None if args.baseline is None else str(args.baseline),
+        "baseline_label": args.baseline_label,
     }
     try:
         return from_dict(EvalConfig, data, source="argument")
@@ -198,7 +231,7 @@ def run(cfg: EvalConfig, progress: bool = True) -> Path:
             found=cfg.out,
             expected="a directory written by shs-eval",
         )
-        return write_report(out)
+        return write_report(out, load_wall_times(out / "wall_times.json"), **_baseline(cfg))
     walls_path = out / "wall_times.json"
     walls = load_wall_times(walls_path)  # refused before the runs, not after them
     if cfg.controller == "policy" and cfg.bundle is not None:
@@ -219,13 +252,24 @@ def run(cfg: EvalConfig, progress: bool = True) -> Path:
         t0 = time.perf_counter()
         results = run_many(specs, progress=progress, executor=executor)
         wall = time.perf_counter() - t0
-    name = f"{cfg.experiment}_{cfg.controller}"
+    name = table_name(cfg)
     write_tables(results, out, name)
     walls[name] = wall
     walls_path.write_text(json.dumps(walls, indent=1) + "\n")
     if cfg.experiment == "exp2":
         plot_traces(results, out / f"fig6_traces_55N_{cfg.controller}.png")
-    return write_report(out, walls)
+    return write_report(out, walls, **_baseline(cfg))
+
+
+def table_name(cfg: EvalConfig) -> str:
+    """``<experiment>_<controller>``, and ``_mu<MU>`` for a friction sweep point: its own
+    table, so it does not replace the run at the scene's friction."""
+    mu = "" if cfg.task_friction is None else f"_mu{cfg.task_friction:g}"
+    return f"{cfg.experiment}_{cfg.controller}{mu}"
+
+
+def _baseline(cfg: EvalConfig) -> dict[str, Any]:
+    return {"baseline": None if cfg.baseline is None else Path(cfg.baseline), "baseline_label": cfg.baseline_label}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,9 +17,13 @@ import numpy as np
 
 from hal.errors import ConfigError
 from hal.schema import parse_json, read_text
+from hal.sim.scene import SceneConfig
 from shs_runtime.eval import metrics as mt
 from shs_runtime.eval import stats as st
 from shs_runtime.eval.experiments import TrialData, save_npz
+
+DEFAULT_TASK_FRICTION = SceneConfig().task_surface.friction
+"""The scene's task-surface friction: the Exp. 2 table shows trials at it, the sweep the others."""
 
 #: Paper Table II (hardware, T1): force level -> (Generic e_f, SHS e_f, Generic e_tan, SHS e_tan) [N, cm].
 PAPER_TABLE2 = {
@@ -49,6 +53,9 @@ def _rows(results: list[TrialData]) -> list[dict[str, Any]]:
             "force": s.force,
             "trial": s.trial,
             "seed": s.seed,
+            # The nominal task-surface friction (before the per-trial randomisation): the
+            # friction sweep groups by it; tables without it predate the sweep.
+            "task_friction": DEFAULT_TASK_FRICTION if s.task_friction is None else s.task_friction,
             "wall_time_s": round(d.wall_time_s, 2),
             "sim_time_s": round(d.sim_time_s, 2),
         }
@@ -184,12 +191,40 @@ def load_table(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def load_rows(out: Path) -> list[dict[str, Any]]:
-    """Every trial row of every result table in `out`."""
+def load_rows(out: Path, label: str | None = None) -> list[dict[str, Any]]:
+    """Every trial row of every result table in `out`; with a `label`, each row's controller
+    becomes ``"<controller> (<label>)"`` (a baseline's rows beside the new ones)."""
     rows: list[dict[str, Any]] = []
     for p in sorted(out.glob("exp*_*.json")) + sorted(out.glob("transfer_*.json")):
         rows += load_table(p)
+    if label is not None:
+        for r in rows:
+            r["controller"] = f"{r['controller']} ({label})"
+            r["baseline"] = True
     return rows
+
+
+def _at_default_friction(r: dict[str, Any]) -> bool:
+    """A trial at the scene's task friction (or from a table older than the sweep)."""
+    mu = r.get("task_friction")
+    return mu is None or (_is_number(mu) and abs(float(mu) - DEFAULT_TASK_FRICTION) < 1e-9)
+
+
+def friction_sweep(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """Exp. 2 (T1) by nominal task friction: ``"<controller> mu <mu>"`` -> force -> summary,
+    for every controller measured at more than one friction (baselines left out)."""
+    tagged = [r for r in rows if r["experiment"] == "exp2" and _is_number(r.get("task_friction"))
+              and not r.get("baseline")]
+    mus: dict[str, set[float]] = {}
+    for r in tagged:
+        mus.setdefault(r["controller"], set()).add(float(r["task_friction"]))
+    swept = [
+        {**r, "controller": f"{r['controller']} mu {float(r['task_friction']):g}"}
+        for r in tagged
+        if len(mus[r["controller"]]) > 1
+    ]
+    by = exp2_summary(swept)
+    return {k: v.get("T1", {}) for k, v in sorted(by.items(), key=lambda kv: kv[0])}
 
 
 def exp1_summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -430,17 +465,27 @@ def _fmt(v: float, scale: float = 1.0, nd: int = 1) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{scale * v:.{nd}f}"
 
 
-def write_report(out: Path, wall: dict[str, float] | None = None) -> Path:
-    """Render ``report.md`` (and the summary JSON/plots) from every result table in `out`."""
+def write_report(
+    out: Path, wall: dict[str, float] | None = None, baseline: Path | None = None, baseline_label: str | None = None
+) -> Path:
+    """Render ``report.md`` (and the summary JSON/plots) from every result table in `out`.
+
+    `baseline`: another results directory whose tables are shown beside, each controller as
+    ``"<controller> (<baseline_label>)"`` (default label: the directory's name)."""
     rows = load_rows(out)
-    e1 = exp1_summary(rows)
-    e2 = exp2_summary(rows, "exp2")
-    tr = exp2_summary(rows, "transfer")
+    if baseline is not None:
+        rows += load_rows(baseline, baseline_label or baseline.name)
+    nominal = [r for r in rows if _at_default_friction(r)]
+    e1 = exp1_summary(nominal)
+    e2 = exp2_summary(nominal, "exp2")
+    tr = exp2_summary(nominal, "transfer")
+    sweep = friction_sweep(rows)
     cmp = generic_vs_shs(e2)
     cal = calibration_summary(rows)
     (out / "summary.json").write_text(
         json.dumps(
-            {"exp1": e1, "exp2": e2, "transfer": tr, "generic_vs_shs": cmp, "calibration": cal},
+            {"exp1": e1, "exp2": e2, "transfer": tr, "friction_sweep": sweep, "generic_vs_shs": cmp,
+             "calibration": cal},
             indent=1,
             default=float,
         )
@@ -563,6 +608,28 @@ def write_report(out: Path, wall: dict[str, float] | None = None) -> Path:
                     else [_fmt(e["wobble"]["mean"], 100, 2), _fmt(e["shoulder_rms_speed"]["mean"], 1, 3)]
                 )
             L.append(f"| {f} | " + " | ".join(cells) + " |")
+        L.append("")
+    if sweep:
+        L += [
+            "## Friction sweep: Exp. 2 (T1) by task-surface friction",
+            "",
+            "The task surface's nominal friction coefficient (`shs-eval exp2 --task-friction MU`; each trial",
+            "randomises it x U(0.75, 1.25)); the controllers keep their own friction model. e_f [N] / e_tan",
+            "[cm] / falls, mean over trials; - where every trial fell.",
+            "",
+            "| force | " + " | ".join(sweep) + " | paper SHS (hw) |",
+            "|" + "---|" * (2 + len(sweep)),
+        ]
+        for f in sorted({f for by in sweep.values() for f in by}, key=float):
+            cells = []
+            for by in sweep.values():
+                e = by.get(f)
+                cells.append(
+                    "-" if e is None
+                    else f"{_fmt(e['e_f']['mean'])} / {_fmt(e['e_tan']['mean'], 100)} / {e['falls']} of {e['n']}"
+                )
+            pt = PAPER_TABLE2.get(int(float(f)), (np.nan,) * 4)
+            L.append(f"| {f} | " + " | ".join(cells) + f" | {pt[1]} / {pt[3]} |")
         L.append("")
     if tr:
         L += [
