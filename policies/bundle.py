@@ -323,7 +323,7 @@ def load_bundle(path: str | Path, desc: RobotDescription | None = None) -> Polic
                 expected="manifest.yaml, or body.onnx with shs.manifest metadata",
                 found=sorted(p.name for p in root.iterdir()),
             )
-        meta = _metadata(_load_onnx(body_file, "body.onnx"))
+        meta = onnx_metadata(load_onnx_model(body_file, "body.onnx"))
         contract_source = f"{body_file} metadata_props['{METADATA_MANIFEST}']"
         if METADATA_MANIFEST not in meta:
             raise BundleFileError(
@@ -554,7 +554,7 @@ _DTYPE = {v: k for k, v in onnx.TensorProto.DataType.items()}
 _DecodeError: type[Exception] = importlib.import_module("google.protobuf.message").DecodeError
 
 
-def _load_onnx(path: Path, key: str) -> onnx.ModelProto:
+def load_onnx_model(path: Path, key: str) -> onnx.ModelProto:
     try:
         size = path.stat().st_size
     except OSError as exc:
@@ -573,7 +573,7 @@ def _load_onnx(path: Path, key: str) -> onnx.ModelProto:
                               expected="an ONNX model file", found=path.name) from exc
 
 
-def _metadata(model: onnx.ModelProto) -> dict[str, str]:
+def onnx_metadata(model: onnx.ModelProto) -> dict[str, str]:
     return {p.key: p.value for p in model.metadata_props}
 
 
@@ -587,7 +587,7 @@ def _shape(vi: onnx.ValueInfoProto) -> tuple[int | str, ...]:
     return tuple(dims)
 
 
-def _check_tensor(
+def check_tensor(
     vi: onnx.ValueInfoProto, size: int, file: str, key: str, *, kind: str, size_error: type[BundleError]
 ) -> tuple[int | str, ...]:
     elem = vi.type.tensor_type.elem_type
@@ -613,7 +613,7 @@ def _check_onnx(
                               key=f"actors.{actor}.file", expected="an existing ONNX file",
                               found=str(path))
     file = str(path)
-    model = _load_onnx(path, f"actors.{actor}.file")
+    model = load_onnx_model(path, f"actors.{actor}.file")
     try:
         onnx.checker.check_model(model)
     except onnx.checker.ValidationError as exc:
@@ -634,11 +634,11 @@ def _check_onnx(
         raise OnnxSignatureError("graph outputs differ from the contract", source=file,
                                  key=f"graph.output (manifest actors.{actor}.output_name)",
                                  expected=[spec.output_name], found=[o.name for o in outputs])
-    in_shape = _check_tensor(inputs[0], manifest.observation.size, file,
+    in_shape = check_tensor(inputs[0], manifest.observation.size, file,
                              f"graph.input[{spec.input_name}]", kind="input", size_error=ObservationSizeError)
-    out_shape = _check_tensor(outputs[0], ACTOR_DIMS[actor], file,
+    out_shape = check_tensor(outputs[0], ACTOR_DIMS[actor], file,
                               f"graph.output[{spec.output_name}]", kind="output", size_error=OnnxSignatureError)
-    meta = _metadata(model)
+    meta = onnx_metadata(model)
     _cross_check(meta, actor, manifest, file, src=src, notes=notes)
     return OnnxInfo(
         path=path,

@@ -24,7 +24,8 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True, slots=True)
 class TaskCommand:
-    """The working-hand position-force command at one control tick, in {H}."""
+    """The task command at one control tick: the working hand's position and force in {H}, and
+    a base-velocity command for locomotion."""
 
     t: float
     """Task time since activation [s]."""
@@ -34,6 +35,9 @@ class TaskCommand:
     """Target normal force on the task surface [N] (pushing into it is positive)."""
     normal_H: FloatArray | None = None
     """Task-surface outward unit normal in {H}."""
+    base_velocity: FloatArray | None = None
+    """Commanded base velocity (vx forward, vy left [m/s], yaw rate [rad/s]) in the robot's
+    heading frame, for locomotion policies; None: no velocity command (stand)."""
 
 
 @dataclass(frozen=True, kw_only=True)
