@@ -166,10 +166,11 @@ def import_policy(path: str | Path, desc: RobotDescription | None = None) -> Imp
 
 
 def _is_spec_yaml(p: Path) -> bool:
+    text = read_text(p, what="policy file")
     try:
-        data = parse_yaml(read_text(p, what="policy file"), str(p))
+        data = parse_yaml(_SLICE_TAG.sub("null", text), str(p))
     except ConfigError:
-        return True  # load_spec reports it
+        return SPEC_FORMAT in text  # a broken spec: load_spec says why; else the importer does
     return isinstance(data, dict) and data.get("format") == SPEC_FORMAT
 
 

@@ -282,7 +282,7 @@ class LastAction(Term):
 class VelocityCommand(Term):
     name = "velocity_command"
     unit = "m/s, m/s, rad/s"
-    frame = "heading (the robot's yaw frame)"
+    frame = "heading"
     formula = "the commanded base velocity (vx forward, vy left, yaw rate wz); 0 without a command"
     size = 3
 

@@ -1,6 +1,12 @@
-"""`shs-policy`: inspect and check SHS dual-policy bundles.
+"""`shs-policy`: inspect, import and check policies (SHS dual-policy bundles and any spec).
 
-    shs-policy inspect BUNDLE [--json]     contract, observation layout, joints, provenance
+    shs-policy inspect PATH [--json]       a bundle: contract, observation layout, joints,
+                                           provenance; any other policy (spec YAML, ONNX, a
+                                           unitree_rl_lab or mjlab export): its spec, each
+                                           network's input term by term, the joint map
+    shs-policy spec --from FILE [--out spec.yaml]   write a spec from a framework export, the
+                                           parts it does not say marked FILL_IN
+    shs-policy terms [--json]              the observation terms a spec can use
     shs-policy check BUNDLE [--seconds 3]  load, run in the sim (lockstep), report action
                                            ranges, NaN checks and inference latency
 
@@ -20,8 +26,9 @@ from typing import Annotated, Any
 
 from hal.errors import ConfigError, ShsError
 from hal.schema import Range, arg_type
-from policies.bundle import PolicyBundle, load_bundle, manifest_to_dict
+from policies.bundle import MANIFEST_FILE, PolicyBundle, load_bundle, manifest_to_dict
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, format_layout, layout_table
+from policies.spec import LoadedSpec
 from policies.wbkr import K_STAR_PARTS, K_T_PARTS
 
 
@@ -124,6 +131,81 @@ def format_description(d: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def describe_spec(spec: LoadedSpec) -> dict[str, Any]:
+    """A spec: its networks (files, tensors, input term by term) and the joint map."""
+    from hal.robot.description import default_description
+
+    desc = default_description()
+    s = spec.spec
+    joints = []
+    for net in spec.networks:
+        for i, m in enumerate(net.action_idx):
+            joints.append({"network": net.spec.name, "output_index": i, "name": desc.joint_names[m],
+                           "motor_index": int(m), "default_rad": float(spec.default_pose[m]),
+                           "offset_rad": float(net.action_offset[i]), "scale_rad": float(net.action_scale[i]),
+                           "kp": float(spec.kp[m]), "kd": float(spec.kd[m])})
+    held = [{"name": desc.joint_names[m], "motor_index": int(m), "default_rad": float(spec.default_pose[m]),
+             "kp": float(spec.kp[m]), "kd": float(spec.kd[m])} for m in range(len(desc.joint_names))
+            if not spec.driven[m]]
+    nets = spec.layout()
+    for d, net in zip(nets, spec.networks, strict=True):
+        d.update(sha256=net.onnx.sha256, opset=net.onnx.opset, input_shape=list(net.onnx.input_shape),
+                 output_shape=list(net.onnx.output_shape), normalizer=net.spec.normalizer.kind,
+                 history_order=net.spec.history_order, action_clip=net.spec.action.clip)
+    return {"spec": str(spec.path), "name": s.name, "robot": s.robot, "control_hz": s.control_hz,
+            "needs_task": spec.needs_task, "networks": nets, "joints": joints, "held": held,
+            "provenance": s.provenance, "notes": list(spec.notes)}
+
+
+def format_spec(d: dict[str, Any]) -> str:
+    """`describe_spec` as text."""
+    lines = [f"policy       {d['spec']}  (name '{d['name']}')",
+             f"robot        {d['robot']}   control {d['control_hz']:g} Hz"
+             + ("   SHS task terms: needs a calibration and a support reference" if d["needs_task"] else "")]
+    for n in d["networks"]:
+        lines += ["", f"network '{n['network']}'  {Path(n['file']).name}  sha256 {n['sha256'][:12]}  "
+                      f"opset {n['opset']}  {n['input']}{n['input_shape']} -> {n['output']}{n['output_shape']}  "
+                      f"normaliser {n['normalizer']}  history {n['history_order'].replace('_', ' ')}  "
+                      f"action clip {n['action_clip']}",
+                  f"  {'offset':>6} {'size':>4} {'hist':>4}  {'term':<24} {'unit':<16} {'frame':<14} "
+                  f"{'scale':<10} {'clip':<14} params"]
+        for t in n["terms"]:
+            sc = t["scale"] if isinstance(t["scale"], float) else "per element"
+            lines.append(f"  {t['offset']:>6} {t['size']:>4} {t['history']:>4}  {t['term']:<24} {t['unit']:<16} "
+                         f"{t['frame']:<14} {sc!s:<10} {t['clip']!s:<14} {t['params'] or ''}")
+        lines.append(f"  {'total':>6} {n['input_size']:>4}")
+    lines += ["", f"{'net':<8} {'out':>3}  {'joint':<28} {'motor':>5} {'default':>8} {'offset':>8} {'scale':>6} "
+                  f"{'kp':>8} {'kd':>7}"]
+    lines += [f"{j['network']:<8} {j['output_index']:>3}  {j['name']:<28} {j['motor_index']:>5} "
+              f"{j['default_rad']:>8.3f} {j['offset_rad']:>8.3f} {j['scale_rad']:>6.3f} {j['kp']:>8.2f} {j['kd']:>7.3f}"
+              for j in d["joints"]]
+    if d["held"]:
+        lines += ["", "held at the default pose: " + ", ".join(f"{h['name']} ({h['default_rad']:.3f} rad, "
+                                                               f"kp {h['kp']:g})" for h in d["held"])]
+    lines += ["", "provenance   " + (json.dumps(d["provenance"], default=str) if d["provenance"] else "none")]
+    lines += [f"note         {n}" for n in d["notes"]]
+    return "\n".join(lines)
+
+
+def write_imported_spec(source: Path, out: Path | None, force: bool = False) -> tuple[str, list[tuple[str, str]]]:
+    """`shs-policy spec --from`: the import as YAML (to `out`, its network paths relative to it)."""
+    import os
+
+    from policies.importers import import_policy, spec_yaml
+
+    imp = import_policy(source)
+    base = (out.parent if out is not None else Path.cwd()).resolve()
+    for net in imp.spec.get("networks", []):
+        net["file"] = os.path.relpath((imp.path.parent / net["file"]).resolve(), base)
+    text = spec_yaml(imp)
+    if out is not None:
+        if out.exists() and not force:
+            raise ConfigError("the output file exists", source="argument", key="--out",
+                              expected="a new file (or --force)", found=str(out))
+        out.write_text(text)
+    return text, imp.missing
+
+
 # ---------------------------------------------------------------------------------------
 # check
 # ---------------------------------------------------------------------------------------
@@ -158,11 +240,8 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
     runner_cfg = RunnerConfig()
     sim_cfg = SimConfig(scene=SceneConfig(working_side=bundle.working_side), seed=cfg.seed)
     sc = sim_cfg.scene
-    surfaces = SceneSurfaces(
-        task_center=sc.task_surface.center, task_normal=sc.task_surface.normal,
-        support_center=sc.support_surface.center, support_normal=sc.support_surface.normal,
-        start_xy=sim_cfg.initial_base_xy, start_yaw=sim_cfg.initial_yaw,
-    )
+    surfaces = SceneSurfaces.from_scene(sc, start_xy=sim_cfg.initial_base_xy, start_yaw=sim_cfg.initial_yaw,
+                                        who="shs-policy check")
     controller, task = policy_for_scene(
         cfg.bundle, surfaces, working_side=bundle.working_side,
         control_dt=runner_cfg.pd_period * runner_cfg.control_decimation,
@@ -230,9 +309,17 @@ def format_check(r: dict[str, Any]) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shs-policy", description="Inspect and check SHS dual-policy bundles.")
     sub = p.add_subparsers(dest="command", required=True)
-    i = sub.add_parser("inspect", help="print the bundle contract, observation layout, joints, provenance")
-    i.add_argument("bundle", type=Path, help="bundle directory")
+    i = sub.add_parser("inspect", help="print a policy's contract: observation layout term by term, joints, gains")
+    i.add_argument("bundle", type=Path, metavar="PATH",
+                   help="a bundle directory, spec YAML, ONNX file or framework export (deploy.yaml, run directory)")
     i.add_argument("--json", action="store_true", help="print JSON")
+    sp = sub.add_parser("spec", help="write a policy spec from a framework export (unitree_rl_lab, mjlab)")
+    sp.add_argument("--from", dest="source", type=Path, required=True, metavar="FILE",
+                    help="deploy.yaml, an ONNX file with mjlab metadata, or an export directory")
+    sp.add_argument("--out", type=Path, help="write here (default: print)")
+    sp.add_argument("--force", action="store_true", help="overwrite --out")
+    t = sub.add_parser("terms", help="list the observation terms a spec can use")
+    t.add_argument("--json", action="store_true", help="print JSON")
     c = sub.add_parser("check", help="load, run a few seconds in the sim, report actions and latency")
     c.add_argument("bundle", type=Path, help="bundle directory")
     c.add_argument("--seconds", type=arg_type(CheckConfig, "seconds"), default=3.0,
@@ -247,8 +334,35 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "inspect":
-            d = describe(load_bundle(args.bundle))
-            print(json.dumps(d, indent=2, default=str) if args.json else format_description(d))
+            if args.bundle.is_dir() and (args.bundle / MANIFEST_FILE).is_file():
+                d = describe(load_bundle(args.bundle))
+                print(json.dumps(d, indent=2, default=str) if args.json else format_description(d))
+                return 0
+            from policies.importers import load_policy
+
+            d = describe_spec(load_policy(args.bundle))
+            print(json.dumps(d, indent=2, default=str) if args.json else format_spec(d))
+            return 0
+        if args.command == "terms":
+            from policies.terms import term_table
+
+            rows = term_table()
+            if args.json:
+                print(json.dumps(rows, indent=2))
+            else:
+                for r in rows:
+                    print(f"{r['name']:<24} {r['unit']:<16} {r['frame']:<16} {r['formula']}"
+                          + (f"  [params: {r['params']}]" if r["params"] else ""))
+            return 0
+        if args.command == "spec":
+            text, missing = write_imported_spec(args.source, args.out, args.force)
+            if args.out is None:
+                print(text, end="")
+            else:
+                print(f"shs-policy: spec written to {args.out}")
+            if missing:
+                print(f"shs-policy: {len(missing)} part(s) to fill in (marked FILL_IN): "
+                      + "; ".join(f"{k}: {why}" for k, why in missing), file=sys.stderr)
             return 0
         r = run_check(CheckConfig(bundle=args.bundle, seconds=args.seconds, seed=args.seed, strict=args.strict))
     except ShsError as exc:

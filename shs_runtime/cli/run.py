@@ -79,7 +79,7 @@ from hal.ft.wrapper import WithWrench
 from hal.g1.config import G1Config
 from hal.replay.backend import ReplayBackend
 from hal.robot.description import Side
-from hal.schema import Range, arg_type, from_dict, load_yaml
+from hal.schema import MaxLen, Range, arg_type, check_field, from_dict, load_yaml
 from hal.sim.backend import SimBackend, SimConfig
 from hal.sim.viewer import SimViewer
 from policies.controller import Controller
@@ -109,6 +109,10 @@ if TYPE_CHECKING:
     from shs_runtime.eval.static_force import StaticForceJob
     from shs_runtime.telemetry.zenoh_sink import ZenohTelemetry
 
+LinearSpeed = Annotated[float, Range(-3.0, 3.0)]
+"""A commanded base speed [m/s] (the G1 walks at up to ~2 m/s)."""
+YawRate = Annotated[float, Range(-3.0, 3.0)]
+"""A commanded yaw rate [rad/s]."""
 BACKENDS = ("sim", "g1", "replay")
 CONTROLLERS = ("bracing", "hold", "policy", "modular")
 ARM_SDK_CONTROLLERS = ("hold", "modular")
@@ -120,9 +124,20 @@ class RunConfig:
     """Everything `shs-run` needs; the YAML file given with --config has these keys."""
 
     backend: Literal["sim", "g1", "replay"] = "sim"
-    controller: Literal["bracing", "hold", "policy", "modular"] = "bracing"
+    controller: Annotated[str, MaxLen(200)] = "bracing"
     """bracing (default): the main job, a braced figure-eight at 25 N on T1 (`shs_runtime.eval`);
-    modular: the Modular baseline holding `force` on the task surface (needs a wrist F/T)."""
+    hold; policy (`policy` or `bundle`); modular: the Modular baseline holding `force` on the task
+    surface (needs a wrist F/T); or a user controller: an entry point of the
+    ``shs_runtime.controllers`` group, or ``package.module:Class`` (`shs_runtime.controllers`)."""
+    controller_options: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments of a user controller's class."""
+    policy: str | None = None
+    """The policy of controller policy: an SHS bundle directory, a policy spec YAML, an ONNX
+    file (with its spec or mjlab metadata), or a unitree_rl_lab export (deploy.yaml, or a run
+    directory) (`policies.importers.load_policy`)."""
+    velocity: tuple[LinearSpeed, LinearSpeed, YawRate] | None = None
+    """A constant base-velocity command [vx m/s, vy m/s, yaw rate rad/s] in ACTIVE (locomotion
+    policies, user controllers); None: none (a locomotion policy stands)."""
     force: Annotated[float, Range(0.0, 100.0)] = 10.0
     """controller modular: the target normal force held at the task-surface centre [N]."""
     bundle: str | None = None
@@ -166,9 +181,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=BACKENDS, help="robot backend (default: sim)")
     p.add_argument(
         "--controller",
-        choices=CONTROLLERS,
-        help="controller in ACTIVE (default: bracing, the braced figure-eight at 25 N on T1)",
+        metavar="NAME",
+        help="controller in ACTIVE: bracing (default, the braced figure-eight at 25 N on T1), hold, policy, "
+        "modular, an installed shs_runtime.controllers entry point, or package.module:Class",
     )
+    p.add_argument("--policy", type=Path, metavar="PATH",
+                   help="run this policy (implies --controller policy): an SHS bundle directory, a policy spec "
+                        "YAML, an ONNX file, or a unitree_rl_lab export (deploy.yaml or its directory)")
+    p.add_argument("--velocity", type=float, nargs=3, metavar=("VX", "VY", "WZ"),
+                   help="constant base-velocity command in ACTIVE [m/s, m/s, rad/s] (locomotion policies)")
     p.add_argument("--bundle", type=Path, help="policy bundle directory (with --controller policy)")
     p.add_argument("--support", type=Path, help="TRSO support configuration for the policy's k* (default: T1)")
     p.add_argument("--calibration", type=Path, metavar="FILE",
@@ -229,6 +250,19 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         cfg = replace(cfg, controller=args.controller)
     if args.bundle is not None:
         cfg = replace(cfg, bundle=str(args.bundle))
+    if args.policy is not None:
+        cfg = replace(cfg, policy=str(args.policy))
+        if args.controller is None:
+            cfg = replace(cfg, controller="policy")
+    if args.velocity is not None:
+        cfg = replace(cfg, velocity=tuple(check_field(RunConfig, "velocity", list(args.velocity), key="--velocity")))
+    if cfg.policy is not None and cfg.bundle is None and (Path(cfg.policy) / "manifest.yaml").is_file():
+        cfg = replace(cfg, bundle=cfg.policy)  # an SHS bundle: its own loader and task
+    if cfg.controller not in CONTROLLERS:
+        from shs_runtime.controllers import is_user_controller, load_user_controller
+
+        if not is_user_controller(cfg.controller):
+            load_user_controller(cfg.controller, key="controller" if args.controller is None else "--controller")
     if args.support is not None:
         cfg = replace(cfg, support=str(args.support))
     if args.record is not None:
@@ -237,11 +271,12 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         cfg = replace(cfg, recording=str(args.recording))
     if args.calibration is not None:
         cfg = replace(cfg, calibration=str(args.calibration))
-    if cfg.controller == "policy" and not cfg.bundle:
+    if cfg.controller == "policy" and not cfg.bundle and not cfg.policy:
         from_file = args.controller is None and args.config is not None
-        raise ConfigError("--controller policy needs --bundle DIR",
+        raise ConfigError("--controller policy needs --policy PATH (or --bundle DIR)",
                           source=str(args.config) if from_file else "argument",
-                          key="bundle" if from_file else "--bundle", expected="a policy bundle directory")
+                          key="policy" if from_file else "--policy",
+                          expected="a policy: a bundle directory, a spec YAML, an ONNX file or a framework export")
     if args.duration is not None:
         cfg = replace(cfg, duration=args.duration)
     if args.force is not None:
@@ -595,8 +630,14 @@ def make_controller(
             calibration file is required), or the bundle does not match the runtime.
         BundleError: the bundle is refused.
     """
+    if cfg.controller not in CONTROLLERS:
+        from shs_runtime.controllers import load_user_controller
+
+        return load_user_controller(cfg.controller, cfg.controller_options), velocity_task(cfg.velocity), calibration
     if cfg.controller != "policy":
         return None, None, calibration
+    if cfg.bundle is None:
+        return spec_controller(cfg), velocity_task(cfg.velocity), calibration
     if calibration is None and cfg.backend != "sim":
         raise ConfigError(
             "the policy task needs the task and support surface geometry from a calibration file; "
@@ -626,6 +667,46 @@ def make_controller(
     controller, task = policy_for_scene(cfg.bundle, surfaces, working_side=sc.working_side, control_dt=control_dt,
                                         pd_period=r.pd_period, support=support)
     return controller, task, CalibrationUse(controller.config.calibration, "scene")
+
+
+def spec_controller(cfg: RunConfig) -> Controller:
+    """The controller of a policy that is not an SHS bundle (`cfg.policy`), checked against the runtime.
+
+    Raises:
+        SpecError: the policy is refused (its file, key, expected and found).
+        ConfigError: it needs the SHS task geometry, or was trained at another control rate.
+    """
+    from policies.importers import load_policy
+    from policies.spec_policy import SpecPolicyController
+
+    assert cfg.policy is not None
+    spec = load_policy(cfg.policy)
+    if spec.needs_task:
+        raise ConfigError("a policy with SHS task terms runs from an SHS bundle directory (its task and "
+                          "surfaces are set up from the bundle)", source=str(spec.path), key="networks",
+                          expected="a bundle directory (manifest.yaml) for SHS-143 policies",
+                          found="terms " + ", ".join(sorted({s.spec.term for n in spec.networks for s in n.slots
+                                                            if s.term.needs_task})))
+    r = cfg.runner
+    control_hz = 1.0 / (r.pd_period * r.control_decimation)
+    if abs(spec.spec.control_hz - control_hz) > 1e-6 * control_hz:
+        raise ConfigError("the policy was trained at another control rate than the runner's", source=str(spec.path),
+                          key="control_hz", expected=f"{control_hz:g} Hz (runner.control_decimation)",
+                          found=spec.spec.control_hz)
+    return SpecPolicyController(spec)
+
+
+def velocity_task(velocity: tuple[float, float, float] | None) -> TaskFn | None:
+    """The task of a locomotion controller: a constant base-velocity command (None: no task)."""
+    if velocity is None:
+        return None
+    import numpy as np
+
+    from policies.controller import TaskCommand
+
+    v = np.array(velocity, dtype=float)
+    v.setflags(write=False)
+    return lambda t: TaskCommand(t=t, base_velocity=v)
 
 
 def modular_placement(cfg: RunConfig) -> RunConfig:
