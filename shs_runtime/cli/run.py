@@ -64,6 +64,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime as dt
+import itertools
 import json
 import sys
 import time
@@ -113,6 +114,32 @@ LinearSpeed = Annotated[float, Range(-3.0, 3.0)]
 """A commanded base speed [m/s] (the G1 walks at up to ~2 m/s)."""
 YawRate = Annotated[float, Range(-3.0, 3.0)]
 """A commanded yaw rate [rad/s]."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class VelocityPoint:
+    """One point of a base-velocity schedule."""
+
+    t: Annotated[float, Range(0.0, 86_400.0)]
+    """Time since activation [s]."""
+    v: tuple[LinearSpeed, LinearSpeed, YawRate]
+    """[vx m/s, vy m/s, yaw rate rad/s]."""
+
+
+Speed = Annotated[float, Range(0.0, 3.0)]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RemoteVelocity:
+    """The G1 remote's sticks as a base-velocity command: left stick forward/sideways, right
+    stick x the yaw rate, each scaled to its maximum (Unitree's deploy convention)."""
+
+    max: tuple[Speed, Speed, Speed] = (0.5, 0.3, 0.5)
+    """|vx| [m/s], |vy| [m/s], |wz| [rad/s] at full deflection."""
+    deadzone: Annotated[float, Range(0.0, 0.5)] = 0.05
+    """Stick deflection read as zero."""
+
+
 BACKENDS = ("sim", "g1", "replay")
 CONTROLLERS = ("bracing", "hold", "policy", "modular")
 ARM_SDK_CONTROLLERS = ("hold", "modular")
@@ -138,6 +165,22 @@ class RunConfig:
     velocity: tuple[LinearSpeed, LinearSpeed, YawRate] | None = None
     """A constant base-velocity command [vx m/s, vy m/s, yaw rate rad/s] in ACTIVE (locomotion
     policies, user controllers); None: none (a locomotion policy stands)."""
+    velocity_schedule: Annotated[tuple[VelocityPoint, ...], MaxLen(1000)] = ()
+    """A base-velocity command over time in ACTIVE: linear between the points, the first
+    before it and the last after it (instead of `velocity`)."""
+    velocity_remote: RemoteVelocity | None = None
+    """g1: the base-velocity command from the G1 remote's sticks (instead of `velocity`)."""
+
+    def validate(self, source: str) -> None:
+        given = [k for k, v in (("velocity", self.velocity), ("velocity_schedule", self.velocity_schedule),
+                                ("velocity_remote", self.velocity_remote)) if v]
+        if len(given) > 1:
+            raise ConfigError("one base-velocity source at a time", source=source, key=given[1],
+                              expected=f"only {given[0]}", found=", ".join(given))
+        ts = [p.t for p in self.velocity_schedule]
+        if any(b <= a for a, b in itertools.pairwise(ts)):
+            raise ConfigError("schedule times must increase", source=source, key="velocity_schedule",
+                              expected="increasing t", found=ts[:8])
     force: Annotated[float, Range(0.0, 100.0)] = 10.0
     """controller modular: the target normal force held at the task-surface centre [N]."""
     bundle: str | None = None
@@ -190,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "YAML, an ONNX file, or a unitree_rl_lab export (deploy.yaml or its directory)")
     p.add_argument("--velocity", type=float, nargs=3, metavar=("VX", "VY", "WZ"),
                    help="constant base-velocity command in ACTIVE [m/s, m/s, rad/s] (locomotion policies)")
+    p.add_argument("--velocity-remote", action="store_true",
+                   help="g1: the base-velocity command from the remote's sticks (maxima: velocity_remote in --config)")
     p.add_argument("--bundle", type=Path, help="policy bundle directory (with --controller policy)")
     p.add_argument("--support", type=Path, help="TRSO support configuration for the policy's k* (default: T1)")
     p.add_argument("--calibration", type=Path, metavar="FILE",
@@ -256,6 +301,16 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
             cfg = replace(cfg, controller="policy")
     if args.velocity is not None:
         cfg = replace(cfg, velocity=tuple(check_field(RunConfig, "velocity", list(args.velocity), key="--velocity")))
+    if args.velocity_remote and cfg.velocity_remote is None:
+        cfg = replace(cfg, velocity_remote=RemoteVelocity())
+    if cfg.velocity_remote is not None and cfg.backend != "g1":
+        raise ConfigError("the remote's sticks are read from the G1's state", source="argument",
+                          key="--velocity-remote", expected="--backend g1", found=f"--backend {cfg.backend}")
+    given = [k for k, v in (("--velocity", cfg.velocity), ("velocity_schedule", cfg.velocity_schedule),
+                            ("--velocity-remote", cfg.velocity_remote)) if v]
+    if len(given) > 1:
+        raise ConfigError("one base-velocity source at a time", source="argument", key=given[1],
+                          expected=f"only {given[0]}", found=", ".join(given))
     if cfg.policy is not None and cfg.bundle is None and (Path(cfg.policy) / "manifest.yaml").is_file():
         cfg = replace(cfg, bundle=cfg.policy)  # an SHS bundle: its own loader and task
     if cfg.controller not in CONTROLLERS:
@@ -633,11 +688,11 @@ def make_controller(
     if cfg.controller not in CONTROLLERS:
         from shs_runtime.controllers import load_user_controller
 
-        return load_user_controller(cfg.controller, cfg.controller_options), velocity_task(cfg.velocity), calibration
+        return load_user_controller(cfg.controller, cfg.controller_options), velocity_task(cfg), calibration
     if cfg.controller != "policy":
         return None, None, calibration
     if cfg.bundle is None:
-        return spec_controller(cfg), velocity_task(cfg.velocity), calibration
+        return spec_controller(cfg), velocity_task(cfg), calibration
     if calibration is None and cfg.backend != "sim":
         raise ConfigError(
             "the policy task needs the task and support surface geometry from a calibration file; "
@@ -696,17 +751,58 @@ def spec_controller(cfg: RunConfig) -> Controller:
     return SpecPolicyController(spec)
 
 
-def velocity_task(velocity: tuple[float, float, float] | None) -> TaskFn | None:
-    """The task of a locomotion controller: a constant base-velocity command (None: no task)."""
-    if velocity is None:
-        return None
+def velocity_task(cfg: RunConfig) -> TaskFn | None:
+    """The task of a locomotion controller: the base-velocity command (None: no task).
+
+    A constant (`velocity`) or a schedule (`velocity_schedule`); the remote's sticks
+    (`velocity_remote`) need the backend: `remote_velocity_task`."""
     import numpy as np
 
     from policies.controller import TaskCommand
 
-    v = np.array(velocity, dtype=float)
-    v.setflags(write=False)
-    return lambda t: TaskCommand(t=t, base_velocity=v)
+    if cfg.velocity is not None:
+        v = np.array(cfg.velocity, dtype=float)
+        v.setflags(write=False)
+        return lambda t: TaskCommand(t=t, base_velocity=v)
+    if cfg.velocity_schedule:
+        ts = np.array([p.t for p in cfg.velocity_schedule])
+        vs = np.array([p.v for p in cfg.velocity_schedule], dtype=float)
+
+        def scheduled(t: float) -> TaskCommand:
+            v = np.array([np.interp(t, ts, vs[:, i]) for i in range(3)])
+            v.setflags(write=False)
+            return TaskCommand(t=t, base_velocity=v)
+
+        return scheduled
+    return None
+
+
+def remote_velocity_task(backend: Backend, remote: RemoteVelocity) -> TaskFn:
+    """The base-velocity command from the G1 remote's sticks (the latest sample the backend decoded).
+
+    Raises:
+        ConfigError: the backend has no remote (only the G1's state carries it).
+    """
+    import numpy as np
+
+    from policies.controller import TaskCommand
+
+    if not hasattr(backend, "remote"):
+        raise ConfigError("the backend has no remote", source="argument", key="velocity_remote",
+                          expected="--backend g1", found=type(backend).__name__)
+    vmax = np.array(remote.max, dtype=float)
+    dz = remote.deadzone
+
+    def dead(x: float) -> float:
+        return 0.0 if abs(x) < dz else max(-1.0, min(1.0, x))
+
+    def from_sticks(t: float) -> TaskCommand:
+        r = backend.remote
+        v = vmax * np.array([dead(r.ly), -dead(r.lx), -dead(r.rx)])  # forward, left, counter-clockwise
+        v.setflags(write=False)
+        return TaskCommand(t=t, base_velocity=v)
+
+    return from_sticks
 
 
 def modular_placement(cfg: RunConfig) -> RunConfig:
@@ -958,6 +1054,8 @@ def main(argv: list[str] | None = None) -> int:
             controller, task, use = make_controller(cfg, use)
         activation_check = stance_check(cfg, use)
         backend = plan.backend if plan is not None else make_backend(cfg)
+        if cfg.velocity_remote is not None:
+            task = remote_velocity_task(backend, cfg.velocity_remote)
         check_wrench(cfg, backend)
         sinks: list[Sink] = [] if args.quiet else [EventPrinter()]
         inline = evaluation_sinks(backend, cfg, job, static)
