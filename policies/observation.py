@@ -8,7 +8,9 @@ in order. The tests check it and `shs-policy inspect` prints it; a bundle's mani
 the layout and may list its slices, which must match this table exactly.
 
 `ObservationBuilder` fills one preallocated (143,) buffer per control tick: nothing is
-allocated on the hot path except Pinocchio's small temporaries.
+allocated on the hot path except Pinocchio's small temporaries. It is the reference
+implementation of the table: the controller builds o_t through the bundle's policy spec
+(`policies.bundle_spec`, the terms of `policies.terms`), and a test holds the two equal.
 """
 
 from __future__ import annotations
