@@ -95,3 +95,22 @@ class TelemetrySource(Protocol):
     def telemetry(self) -> Mapping[str, Any] | None:
         """Named values of the last step (arrays, numbers, strings), or None."""
         ...
+
+
+@runtime_checkable
+class HandOver(Protocol):
+    """A controller that expects to start from its own pose and gains, not the runtime's.
+
+    Optional: the runner checks `isinstance(controller, HandOver)` once. Before each activation
+    it asks `hand_over()` and, over `RunnerConfig.handover_duration`, blends the hold's targets
+    (pose, kp, kd, the standing feedforward) into the ones returned (mode HANDOVER), and only
+    then calls `reset` and the first `step`: a policy trained from its default pose and gains
+    starts there, without a step in position, stiffness or torque.
+    """
+
+    def hand_over(self) -> JointTargets | None:
+        """The targets to start from: `q` the pose [rad], `kp` [Nm/rad], `kd` [Nm s/rad] and
+        `tau_ff` [Nm] (usually zero), motor order; `dq` is ignored (the blend ends at rest).
+        None: the runtime's own (no hand-over). Called on the loop thread, never during a step:
+        keep it cheap and return constant arrays."""
+        ...

@@ -5,21 +5,31 @@ Every PD tick (5 ms)::
     state   = frames.accept(backend.read())          # repeated / backwards ticks dropped
     level   = supervisor.check_state(state)          # latching; e-stop; may skip the controller
     mode    = react(level)                           # DAMPING / PASSIVE / SOFT_STOP
-    targets = per mode: ramp, hold, soft-stop blend, or the ACTIVE controller's latest
+    targets = per mode: ramp, hold, hand-over blend, soft-stop blend, or the ACTIVE controller's latest
     (derate: the supervisor's scale multiplies the task's force command, rate-limited)
     command = sanitiser.command(targets)             # finite, clamped, rate-limited
     level   = supervisor.check_command(state, command)   # expiry, overruns, rejected targets
     backend.write(command); sinks.publish(record); clock.wait_next()
 
-Modes: PASSIVE -> RAMP -> HOLD -> ACTIVE -> HOLD; SOFT_STOP (a blend to the hold pose, then
-HOLD); DAMPING and PASSIVE (motors off) after a fault. Latched levels clear only on an
-operator reset (`request_reset`), which re-engages through RAMP after the engage check.
+Modes: PASSIVE -> RAMP -> HOLD -> [HANDOVER ->] ACTIVE -> HOLD; SOFT_STOP (a blend to the hold
+pose, then HOLD); DAMPING and PASSIVE (motors off) after a fault. Latched levels clear only on
+an operator reset (`request_reset`), which re-engages through RAMP after the engage check.
+
+Hand-over: a controller implementing `policies.controller.HandOver` (a policy trained from its
+own default pose and gains) is not started on the hold's targets. Its activation first enters
+HANDOVER: for `RunnerConfig.handover_duration` the runner blends the hold's targets (pose, kp,
+kd, the standing feedforward) into the controller's `hand_over()` targets (smoothstep; the PD
+layer's rate cap still applies), and only then resets it and enters ACTIVE, on the final blend
+targets. The controller does not run during HANDOVER (its watchdogs, target expiry and
+controller overruns, stay off, as in HOLD); a SOFT_STOP-level fault blends back to the hold
+(SOFT_STOP, then HOLD), a DAMP-level one damps, as in every mode.
 
 Activation gate: an `activation_check` given to the runner is asked right before every entry
 into ACTIVE, with the state the controller would be reset with (e.g. `shs-run` checks that the
-robot stands as it did when its surface calibration was measured). A reason refuses: the
-runner stays in HOLD, ends the run (damping, as always) and reports "activation refused:
-<reason>" as `RunSummary.error`.
+robot stands as it did when its surface calibration was measured), and, for a hand-over, also
+before HANDOVER starts (nothing moves towards the controller's pose for a refused activation).
+A reason refuses: the runner stays in HOLD (or at the end of the hand-over), ends the run
+(damping, as always) and reports "activation refused: <reason>" as `RunSummary.error`.
 
 The ACTIVE controller runs on a worker thread (`shs_runtime.executor`): the PD layer keeps
 the last targets while it computes, counts its overruns, and damps when its targets expire.
@@ -66,7 +76,7 @@ from hal.robot.pinocchio_model import RobotKinematics
 from hal.schema import Range, to_dict
 from hal.timing import TimingStats
 from hal.types import JointCommand, JointTargets, RobotState, frozen
-from policies.controller import Controller, ControllerContext, TaskCommand, TelemetrySource
+from policies.controller import Controller, ControllerContext, HandOver, TaskCommand, TelemetrySource
 from policies.hold import HoldController
 from safety.command import CommandSanitiser
 from safety.config import SafetyConfig
@@ -81,12 +91,13 @@ from shs_runtime.sinks import AsyncSink, ControlSample, Sink, TickRecord
 FloatArray = NDArray[np.float64]
 TaskFn = Callable[[float], TaskCommand | None]
 ActivationCheck = Callable[[RobotState], str | None]
-"""Asked before each entry into ACTIVE with the current state: None lets the controller start, a
-reason (one line, for the operator) refuses the activation and ends the run."""
+"""Asked before each entry into ACTIVE (and before a hand-over starts) with the current state: None
+lets the controller start, a reason (one line, for the operator) refuses the activation and ends
+the run."""
 
 __all__ = [
-    "ActivationCheck", "EngageRefused", "Evaluator", "Mode", "PdLayer", "RunSummary", "Runner", "RunnerConfig",
-    "TaskFn",
+    "ActivationCheck", "EngageRefused", "Evaluator", "HandOverBlend", "Mode", "PdLayer", "RunSummary", "Runner",
+    "RunnerConfig", "TaskFn",
 ]
 
 
@@ -95,6 +106,9 @@ class Mode(enum.Enum):
     """Motors off: before engaging, and after a PASSIVE-level fault."""
     RAMP = "ramp"
     HOLD = "hold"
+    HANDOVER = "handover"
+    """Blending the hold's targets into the controller's own (`policies.controller.HandOver`)
+    before its activation; the controller does not run yet."""
     ACTIVE = "active"
     SOFT_STOP = "soft_stop"
     """Blending to the hold pose after a SOFT_STOP-level fault (then HOLD, latched)."""
@@ -119,6 +133,10 @@ class RunnerConfig:
     """HOLD before ACTIVE when `auto_activate` [s]."""
     auto_activate: bool = True
     """Enter ACTIVE after the hold; otherwise stay in HOLD until `request_activate()`."""
+    handover_duration: Annotated[float, Range(0.0, 60.0)] = 1.0
+    """HANDOVER: for a controller with its own start pose and gains (`policies.controller.HandOver`),
+    blend from the hold's targets to them over this time before it starts [s]; 0: no hand-over
+    (the controller starts on the hold's targets, as one without the protocol)."""
     engage_max_joint_error: Annotated[float, Range(0.0, 2 * math.pi, lo_open=True)] = 1.6
     """Refuse to engage if any joint is farther than this from the default pose [rad]."""
     engage_max_tilt: Annotated[float, Range(0.0, math.pi / 2, lo_open=True)] = 0.3
@@ -261,6 +279,33 @@ _CONTROLLER_FAULTS = frozenset(
 """Fault kinds that mean the controller itself can not be trusted to release the push."""
 
 
+class HandOverBlend:
+    """The HANDOVER targets: `start` (the hold's) blended into `end` (the controller's
+    `hand_over()`) over `ticks` PD ticks with a smoothstep, every field (q, kp, kd, tau_ff; dq 0).
+
+    The change per tick of any field is at most 15/8 / `ticks` of its span (the quintic
+    smoothstep's largest slope); the last tick (`ticks - 1`) gives `end`'s values exactly.
+    """
+
+    def __init__(self, start: JointTargets, end: JointTargets, ticks: int) -> None:
+        self.ticks = ticks
+        self.start = start
+        self.end = JointTargets(q=end.q, kp=end.kp, kd=end.kd, tau_ff=end.tau_ff)  # ends at rest
+        self._span = tuple(b - a for a, b in zip(self._fields(start), self._fields(self.end), strict=True))
+
+    @staticmethod
+    def _fields(t: JointTargets) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        return t.q, t.kp, t.kd, t.tau_ff
+
+    def at(self, k: int) -> JointTargets:
+        """The targets of the `k`-th HANDOVER tick (0 is the first)."""
+        if k >= self.ticks - 1:
+            return self.end
+        a = smoothstep((k + 1) / self.ticks)
+        q, kp, kd, tau = (frozen(x + a * d) for x, d in zip(self._fields(self.start), self._span, strict=True))
+        return JointTargets(q=q, kp=kp, kd=kd, tau_ff=tau)
+
+
 class Runner:
     """Owns the loop, the state machine and the backend's lifecycle during a run."""
 
@@ -292,6 +337,14 @@ class Runner:
         self.controller: Controller = controller or self.hold
         self._telemetry = self.controller.telemetry if isinstance(self.controller, TelemetrySource) else None
         """The controller's extras for the `control` channel, read only while its worker is idle."""
+        self._hand_over = (
+            self.controller.hand_over
+            if isinstance(self.controller, HandOver) and self.controller is not self.hold and cfg.handover_duration > 0
+            else None
+        )
+        """The controller's `hand_over` (None: it starts on the hold's targets)."""
+        self._blend: HandOverBlend | None = None
+        """The current (or last) hand-over's targets."""
         self._control: ControlSample | None = None
         """This tick's control sample (None on most ticks: no allocation)."""
         self._control_extras: Any = None
@@ -681,7 +734,7 @@ class Runner:
             if mode is not Mode.DAMPING and mode is not Mode.PASSIVE:
                 self._enter(Mode.DAMPING, state)
                 return True
-        elif level >= Level.SOFT_STOP and mode is Mode.ACTIVE:
+        elif level >= Level.SOFT_STOP and (mode is Mode.ACTIVE or mode is Mode.HANDOVER):
             self._enter(Mode.SOFT_STOP, state)
             return True
         return False
@@ -705,6 +758,10 @@ class Runner:
                 self.loop.controller_active = False
             if self._soft_stop is not None and self._soft_stop.done(self.tick - self._soft_since):
                 self._enter(Mode.HOLD, state)
+        elif self.mode is Mode.HANDOVER:
+            assert self._blend is not None
+            if self.tick - self._mode_since >= self._blend.ticks and self._activation_allowed(state):
+                self._enter(Mode.ACTIVE, state)  # on the blend's end targets: no step
         if (
             self.mode is Mode.HOLD
             and self.supervisor.latched < Level.SOFT_STOP
@@ -716,8 +773,8 @@ class Runner:
             and not (self._executor is not None and self._executor.busy)
         ):
             self._activate_requested = False
-            if self._activation_allowed(state):
-                self._enter(Mode.ACTIVE, state)
+            if self._activation_allowed(state) and not self._activate(state):
+                return self.pd.damping(state), False  # the controller's hand-over failed: tripped
 
         # The 50 Hz phase is aligned to the mode change, so a controller runs on its first tick.
         control_tick = ((self.tick - self._mode_since) % cfg.control_decimation) == 0
@@ -745,6 +802,11 @@ class Runner:
             assert self._soft_stop is not None
             targets = self._soft_stop.at(self.tick - self._soft_since)
             self._targets = targets
+        elif self.mode is Mode.HANDOVER:
+            assert self._blend is not None
+            targets = self._targets = self._blend.at(self.tick - self._mode_since)
+            if control_tick:
+                self._control = ControlSample("handover", self.tick, None, targets)
         elif self.mode is Mode.ACTIVE:
             active = self._active_targets(state, control_tick, scale)
             if active is None:  # the controller failed: already tripped
@@ -771,6 +833,37 @@ class Runner:
             assert self._ramp_start_q is not None
             span = self._ramp_span_of = (pose, self._ramp_start_q, pose - self._ramp_start_q)
         return span[2]
+
+    def _activate(self, state: RobotState) -> bool:
+        """Leave HOLD for the controller: through HANDOVER when it asks for one, else straight into
+        ACTIVE. False when its `hand_over` failed (raised, or gave non-finite targets): tripped
+        (DAMP, `controller_error`) and in DAMPING."""
+        if self._hand_over is None:
+            self._enter(Mode.ACTIVE, state)
+            return True
+        try:
+            end = self._hand_over()
+            if end is not None and not isinstance(end, JointTargets):
+                raise TypeError(f"hand_over() returned {type(end).__name__}, not JointTargets or None")
+            if end is not None and not end.is_finite():
+                raise ValueError("hand_over() returned non-finite targets")
+        except Exception as exc:  # a failing controller is a fault, not a crash
+            self.supervisor.trip(
+                self.tick,
+                "controller",
+                Level.DAMP,
+                f"hand-over: {type(exc).__name__}: {exc}",
+                kind=FaultKind.CONTROLLER_ERROR,
+            )
+            self._enter(Mode.DAMPING, state)
+            return False
+        if end is None:  # the runtime's pose and gains: nothing to blend
+            self._enter(Mode.ACTIVE, state)
+            return True
+        ticks = max(1, round(self.config.handover_duration / self.config.pd_period))
+        self._blend = HandOverBlend(self.hold.step(state, None), end, ticks)
+        self._enter(Mode.HANDOVER, state)
+        return True
 
     def _activation_allowed(self, state: RobotState) -> bool:
         """The activation gate: False (and the run ends, in HOLD) when the check refuses."""

@@ -241,7 +241,8 @@ class ReplayBackend:
             c = loads(msgs["command"], src)
             command = decode_command(c, src)
             mode = str(c.get("mode"))
-            if previous_mode == "hold" and mode == "active" and self._manual_activation:
+            # An activation leaves HOLD for ACTIVE, or for HANDOVER first (a controller with its own pose).
+            if previous_mode == "hold" and mode in ("active", "handover") and self._manual_activation:
                 operator.append("activate")
         if "control" in msgs:
             ctl = loads(msgs["control"], src)

@@ -933,8 +933,11 @@ def format_summary(s: RunSummary) -> str:
         lines.append(
             f"  sim truth    pelvis height {s.truth['pelvis_height_min_m']:.3f}.."
             f"{s.truth['pelvis_height_max_m']:.3f} m, "
-            f"max foot slip {s.truth['max_foot_slip_m'] * 1000:.1f} mm"
+            f"max foot slip {s.truth['max_foot_slip_m'] * 1000:.1f} mm (feet in stance)"
         )
+        if bv := s.truth.get("base_velocity"):
+            lines.append(f"  base velocity vx {bv['vx']:+.3f} m/s, vy {bv['vy']:+.3f} m/s, wz {bv['wz']:+.3f} rad/s "
+                         f"(mean over ACTIVE {bv['window_s'][0]:.2f}..{bv['window_s'][1]:.2f} s, heading frame)")
     lines += format_calibration(s.calibration)
     lines += format_safety(s.safety)
     if s.faults:

@@ -33,7 +33,8 @@ def test_a_standing_robot_did_not_fall_and_its_statistics_are_in_the_summary():
     summary, truth = _run()
     assert len(truth.pelvis_height) == 10  # 200 ticks, every 20th
     t = summary.truth
-    assert set(t) == {"pelvis_height_min_m", "pelvis_height_max_m", "max_foot_slip_m", "fell", "fall_height_m"}
+    assert set(t) == {"pelvis_height_min_m", "pelvis_height_max_m", "max_foot_slip_m", "fell", "fall_height_m",
+                      "base_velocity"}
     assert 0.6 < t["pelvis_height_min_m"] <= t["pelvis_height_max_m"] < 0.9
     assert t["max_foot_slip_m"] < 0.005 and t["fell"] is False and summary.fell is False
 

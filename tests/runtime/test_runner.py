@@ -301,7 +301,7 @@ def test_runner_in_real_time_with_wall_clock():
 
 
 def test_mode_enum_values_are_the_summary_keys():
-    assert {m.value for m in Mode} == {"passive", "ramp", "hold", "active", "soft_stop", "damping"}
+    assert {m.value for m in Mode} == {"passive", "ramp", "hold", "handover", "active", "soft_stop", "damping"}
 
 
 def test_inline_evaluators_contribute_to_the_summary_in_order():
