@@ -5,7 +5,8 @@ and `shs-policy check` give the working hand one static target on the task surfa
 target force. The surfaces come from a measured calibration (`policy_for_calibration`: the
 support surface's n_S and d_hat, the target on the calibrated task plane) or, in the sim only,
 from the scene geometry seen from the start pose (`policy_for_scene`: a `method: nominal`
-calibration). Everything here is plain numbers: no simulator import.
+calibration; `SceneSurfaces.from_scene` refuses a scene without a panel). Everything here is
+plain numbers: no simulator import (the scene's type is imported for type checking only).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +27,9 @@ from policies.bundle import PolicyBundle, load_bundle
 from policies.controller import TaskCommand
 from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
 from policies.wbkr import HeadingFrame
+
+if TYPE_CHECKING:
+    from hal.sim.scene import SceneConfig
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
@@ -164,6 +168,33 @@ class SceneSurfaces:
     def validate(self, source: str) -> None:
         check_declared(self, source)  # built in code (from the sim scene or a site survey)
 
+    @classmethod
+    def from_scene(
+        cls,
+        scene: SceneConfig,
+        *,
+        start_xy: tuple[float, float] = (0.0, 0.0),
+        start_yaw: float = 0.0,
+        force: float = 15.0,
+        who: str = "the policy task",
+    ) -> SceneSurfaces:
+        """The two panels of a sim scene (`hal.sim.scene.SceneConfig`) and the start pose.
+
+        Args:
+            who: what needs the panels, for the refusal ("the policy task").
+
+        Raises:
+            ConfigError: the scene has no task or no support panel (`sim.scene.task_surface:
+                null`), naming the key, before anything is loaded or moves.
+        """
+        task = scene.require("task_surface", f"{who} presses on it")
+        support = scene.require("support_surface", f"{who} braces on it (n_S and d_hat)")
+        return cls(
+            task_center=task.center, task_normal=task.normal,
+            support_center=support.center, support_normal=support.normal,
+            start_xy=start_xy, start_yaw=start_yaw, force=force,
+        )  # fmt: skip
+
 
 def check_runtime_match(
     bundle: PolicyBundle, *, working_side: str, control_dt: float, pd_period: float
@@ -193,7 +224,8 @@ def policy_for_scene(
     support: SupportReference | None = None,
     desc: RobotDescription | None = None,
 ) -> tuple[DualPolicyController, StaticHandTask]:
-    """Load a bundle and build the controller and a static surface task for a known scene.
+    """Load a bundle and build the controller and a static surface task for a known scene
+    (from a sim scene: `SceneSurfaces.from_scene`, which refuses one without both panels).
 
     Raises:
         BundleError: the bundle is refused (names file, key, expected vs found).

@@ -4,13 +4,14 @@
 supervisor, PD layer and e-stops as any run) until it is done or aborted, and returns the
 `Calibration` outcome: the `SurfaceCalibration` to store (None when anything went wrong), the
 probe's result and the run summary. `shs-calibrate`, the sim main job and the experiments
-call it.
+call it. In the sim, a scene without a panel the probe is to touch is refused first
+(`check_scene`), before anything moves.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -21,6 +22,7 @@ from shs_runtime.runner import Runner, RunnerConfig, RunSummary
 
 if TYPE_CHECKING:
     from hal.sim.backend import SimConfig
+    from hal.sim.scene import SceneConfig
 from shs_runtime.sinks import Sink, TickRecord
 
 #: Runner time budget beyond the probe's own plan [s] (ramp, hold, slack).
@@ -55,6 +57,18 @@ def plan_duration(probe: SurfaceProbe, runner: RunnerConfig) -> float:
     return runner.ramp_duration + runner.hold_duration + len(probe.plans) * per_surface + cooling + SLACK_S
 
 
+def check_scene(scene: SceneConfig, surfaces: Iterable[Which], *, source: str | None = None) -> None:
+    """Refuse a sim scene without a panel the probe is to touch (`--surface task|support|both`).
+
+    Raises:
+        ConfigError: naming `sim.scene.task_surface` (or `support_surface`), found null.
+    """
+    from hal.sim.scene import PANEL_OF
+
+    for which in surfaces:
+        scene.require(PANEL_OF[which], f"the calibration touches it (--surface {which})", source=source)
+
+
 def calibrate(
     backend: Backend,
     probe: SurfaceProbe,
@@ -76,7 +90,13 @@ def calibrate(
         sim_placement: ((x, y), yaw) of the sim's configured placement, stored in the stance.
         runner_hook: called with the runner before it runs (e-stops, operator abort wiring).
         handle_signals: let the runner turn SIGINT / SIGTERM into damping (a CLI's main thread).
+
+    Raises:
+        ConfigError: on the sim, its scene lacks a panel the probe is to touch (`check_scene`).
     """
+    scene = _sim_scene(backend)
+    if scene is not None:
+        check_scene(scene, (plan.which for plan in probe.plans))
     rc = runner_config or RunnerConfig()
     watch = ProbeWatch(probe, on_status)
     runner = Runner(
@@ -108,6 +128,17 @@ def calibrate(
     if result.ok and not problems:
         cal = to_calibration(result, probe, robot_id=robot_id, backend_name=backend_name, sim_placement=sim_placement)
     return Calibration(result=result, summary=summary, calibration=cal, problems=problems)
+
+
+def _sim_scene(backend: Backend) -> SceneConfig | None:
+    """The scene of the sim behind `backend` (itself, or wrapped as `WithWrench` wraps it); None
+    on any other backend. The sim is imported only when the backend says it is simulated."""
+    if not backend.capabilities.is_simulated:
+        return None
+    from hal.sim.backend import SimBackend
+
+    inner = getattr(backend, "inner", backend)
+    return inner.config.scene if isinstance(inner, SimBackend) else None
 
 
 class ProbeWatch:
@@ -196,6 +227,7 @@ def sim_calibration(
     from hal.sim.backend import SimBackend  # the sim is loaded only when asked for
 
     cfg = dataclasses.replace(sim_config, realtime=False)
+    check_scene(cfg.scene, surfaces)
     backend = SimBackend(cfg)
     probe = SurfaceProbe(surfaces, probe_config, working_side=cfg.scene.working_side)
     return calibrate(backend, probe, runner_config=runner_config, on_status=on_status, robot_id="sim",

@@ -78,8 +78,8 @@ def placement(k: int, seed: int, controller: str, perturb: bool) -> tuple[Any, d
     scene = SceneConfig()
     meta: dict[str, Any] = {"k": k}
     if perturb:
-        ts, mt_ = perturbed_surface(scene.task_surface, rng)
-        ss, ms_ = perturbed_surface(scene.support_surface, rng)
+        ts, mt_ = perturbed_surface(scene.require("task_surface", "the calibration benchmark perturbs it"), rng)
+        ss, ms_ = perturbed_surface(scene.require("support_surface", "the calibration benchmark perturbs it"), rng)
         scene = dataclasses.replace(scene, task_surface=ts, support_surface=ss)
         meta["task"], meta["support"] = mt_, ms_
     foot = stance_foot(controller, "T1")

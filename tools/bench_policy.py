@@ -62,11 +62,7 @@ def _stats(samples_s: np.ndarray) -> dict[str, float]:
 
 
 def _surfaces(sim: SimConfig) -> SceneSurfaces:
-    sc = sim.scene
-    return SceneSurfaces(
-        task_center=sc.task_surface.center, task_normal=sc.task_surface.normal,
-        support_center=sc.support_surface.center, support_normal=sc.support_surface.normal,
-    )
+    return SceneSurfaces.from_scene(sim.scene, who="the policy benchmark")
 
 
 def record_states(bundle: Path, seconds: float = 4.0) -> list[RobotState]:

@@ -103,8 +103,7 @@ def make_controller(name: str, bundle: str | None) -> tuple[Controller | None, T
 
     assert bundle is not None, "--controller policy needs --bundle"
     sc = SimConfig().scene
-    surfaces = SceneSurfaces(task_center=sc.task_surface.center, task_normal=sc.task_surface.normal,
-                             support_center=sc.support_surface.center, support_normal=sc.support_surface.normal)
+    surfaces = SceneSurfaces.from_scene(sc, who="the policy benchmark")
     return policy_for_scene(bundle, surfaces, working_side="right", control_dt=0.02, pd_period=0.005)
 
 

@@ -28,7 +28,7 @@ from hal.robot.description import NUM_JOINTS, RobotDescription, default_descript
 from hal.robot.mujoco_model import set_pd_gains
 from hal.schema import MaxLen, Range, require
 from hal.sim.faults import FaultInjector
-from hal.sim.scene import SUPPORT_SURFACE, TASK_SURFACE, SceneConfig, build_scene
+from hal.sim.scene import Panel, SceneConfig, build_scene
 from hal.sim.thermal import MotorThermalModel, ThermalConfig
 from hal.sim.truth import HandTruth, SimTruth, TruthProbe
 from hal.types import JointCommand, RobotState, Wrench, frozen
@@ -337,20 +337,29 @@ class SimBackend:
         for _ in range(self._history.maxlen or 1):
             self._history.append(state)
 
-    def set_surface_enabled(self, which: Literal["task_surface", "support_surface"], enabled: bool) -> None:
-        """Remove or restore a surface (fault injection: the support disappears)."""
+    def set_surface_enabled(self, which: Panel, enabled: bool) -> None:
+        """Remove or restore a surface (fault injection: the support disappears).
+
+        Raises:
+            ConfigError: the scene has no such panel (`sim.scene.<which>: null`).
+        """
         assert self.model is not None
-        g = self._surface_geom[which]
+        g = self._panel_ids(which, "set_surface_enabled removes or restores it")[0]
         with self._lock:
             self.model.geom_contype[g] = 0
             self.model.geom_conaffinity[g] = 1 if enabled else 0
             self.model.geom_rgba[g, 3] = 1.0 if enabled else 0.15
 
-    def move_surface(self, which: Literal["task_surface", "support_surface"], delta: FloatArray) -> None:
-        """Translate a surface by `delta` [m], world frame."""
+    def move_surface(self, which: Panel, delta: FloatArray) -> None:
+        """Translate a surface by `delta` [m], world frame.
+
+        Raises:
+            ConfigError: the scene has no such panel (`sim.scene.<which>: null`).
+        """
         assert self.model is not None
+        body = self._panel_ids(which, "move_surface moves it")[1]
         with self._lock:
-            self.model.body_pos[self._surface_body[which]] += np.asarray(delta, dtype=float)
+            self.model.body_pos[body] += np.asarray(delta, dtype=float)
 
     def apply_external_force(self, body: str, force: FloatArray, torque: FloatArray | None = None) -> None:
         """Apply a persistent external wrench at a body's CoM (world frame; zero clears it)."""
@@ -363,6 +372,14 @@ class SimBackend:
             self.data.xfrc_applied[bid, 3:] = 0.0 if torque is None else torque
 
     # -- internals ----------------------------------------------------------------------
+    def _panel_ids(self, which: Panel, why: str) -> tuple[int, int]:
+        """(geom id, body id) of a panel of the scene; refuses one the scene does not have."""
+        ids = self._surface_ids.get(which)
+        if ids is None:
+            self.config.scene.require(which, why)  # raises: the scene has no such panel (or no such name)
+            raise BackendError(f"sim: panel {which} is not in the model")
+        return ids
+
     def _require(self, state: Lifecycle, action: str) -> None:
         if self._lifecycle is not state:
             raise BackendError(f"sim: {action}() in state {self._lifecycle.value}; expected {state.value}")
@@ -397,12 +414,11 @@ class SimBackend:
             if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "").endswith("_collision")
             and "foot" in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
         ]
-        self._surface_geom = {
-            n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in (TASK_SURFACE, SUPPORT_SURFACE)
+        self._surface_ids: dict[str, tuple[int, int]] = {
+            n: (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n), mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n))
+            for n in self.config.scene.panels()
         }
-        self._surface_body = {
-            n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in (TASK_SURFACE, SUPPORT_SURFACE)
-        }
+        """(geom id, body id) of each panel the scene has (an absent one has neither)."""
         self._probe = TruthProbe(m)
 
     def _apply_command(self) -> None:

@@ -1,6 +1,10 @@
 """The SHS MuJoCo scene: the G1, a floor, a rigid vertical task surface, a support surface,
 IMU and wrist force/torque sensors, and the solver options.
 
+Either panel may be absent (`task_surface: null`, `support_surface: null`): an empty floor for
+a locomotion policy. What needs a panel asks for it with `SceneConfig.require`, which refuses
+with one `ConfigError` naming the key, before anything moves.
+
 World frame: x forward (towards the surfaces), y left, z up; the robot starts with its foot
 midpoint at the origin facing +x. Surface normals point out of the surface, towards the robot.
 """
@@ -8,12 +12,13 @@ midpoint at the origin facing +x. Surface normals point out of the surface, towa
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Annotated, Literal
+from typing import Annotated, Final, Literal
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.errors import ConfigError, UnknownNameError
 from hal.robot.description import RobotDescription, Side
 from hal.robot.mujoco_model import ENV_CONAFFINITY, ENV_CONTYPE, build_robot_spec
 from hal.schema import Range, require
@@ -127,12 +132,24 @@ class SolverConfig:
     frictional contacts at extra cost."""
 
 
+TASK_SURFACE: Final = "task_surface"
+SUPPORT_SURFACE: Final = "support_surface"
+FLOOR = "floor"
+Panel = Literal["task_surface", "support_surface"]
+"""The name of a panel: its `SceneConfig` field, MuJoCo body and geom."""
+PANELS: tuple[Panel, Panel] = (TASK_SURFACE, SUPPORT_SURFACE)
+PANEL_OF: dict[str, Panel] = {"task": TASK_SURFACE, "support": SUPPORT_SURFACE}
+"""The panel of a surface as the calibration and the probe name it ("task", "support")."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class SceneConfig:
     """Everything in the world that is not the robot."""
 
-    task_surface: SurfaceConfig = field(default_factory=_default_task_surface)
-    support_surface: SurfaceConfig = field(default_factory=_default_support_surface)
+    task_surface: SurfaceConfig | None = field(default_factory=_default_task_surface)
+    """The panel the working hand pushes on; None: no task panel in the scene."""
+    support_surface: SurfaceConfig | None = field(default_factory=_default_support_surface)
+    """The panel the supporting hand braces on; None: no support panel in the scene."""
     contact: ContactConfig = field(default_factory=ContactConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
     working_side: Side = "right"
@@ -142,10 +159,46 @@ class SceneConfig:
     mesh_dir: str | None = None
     """Optional directory of visual meshes named `<body>.stl|.obj` (visual only)."""
 
+    def panel(self, which: Panel) -> SurfaceConfig | None:
+        """The panel `which` ("task_surface" or "support_surface"), None when the scene has none."""
+        if which == TASK_SURFACE:
+            return self.task_surface
+        if which == SUPPORT_SURFACE:
+            return self.support_surface
+        raise UnknownNameError("panel", str(which), PANELS, key="which")
 
-TASK_SURFACE = "task_surface"
-SUPPORT_SURFACE = "support_surface"
-FLOOR = "floor"
+    def panels(self) -> dict[Panel, SurfaceConfig]:
+        """The panels the scene has, by name (an absent one is left out)."""
+        out: dict[Panel, SurfaceConfig] = {}
+        for which in PANELS:
+            s = self.panel(which)
+            if s is not None:
+                out[which] = s
+        return out
+
+    def require(self, which: Panel, why: str, *, source: str | None = None) -> SurfaceConfig:
+        """The panel `which`, for something that can not run without it.
+
+        Args:
+            which: "task_surface" or "support_surface".
+            why: what needs it, as a clause ("the bracing main job presses on it").
+            source: the file the scene came from, when known.
+
+        Raises:
+            ConfigError: the scene has no such panel (`null` in YAML); names the key
+                `sim.scene.<which>`, what needs it and what was found.
+        """
+        s = self.panel(which)
+        if s is None:
+            name = which.replace("_", " ")
+            raise ConfigError(
+                f"the sim scene has no {name}",
+                source=source,
+                key=f"sim.scene.{which}",
+                expected=f"a {name}: {why}",
+                found="null",
+            )
+        return s
 
 
 def add_surface(spec: mujoco.MjSpec, name: str, cfg: SurfaceConfig) -> None:
@@ -210,8 +263,8 @@ def build_scene(desc: RobotDescription, cfg: SceneConfig) -> mujoco.MjSpec:
         conaffinity=ENV_CONAFFINITY,
         rgba=[0.3, 0.33, 0.36, 1.0],
     )
-    add_surface(spec, TASK_SURFACE, cfg.task_surface)
-    add_surface(spec, SUPPORT_SURFACE, cfg.support_surface)
+    for which, panel in cfg.panels().items():  # an absent panel has no body at all
+        add_surface(spec, which, panel)
     # Friction between a hand and a panel is the panel's (MuJoCo takes the max of the pair,
     # so hands get a low coefficient and panels carry theirs).
     for side in ("left", "right"):

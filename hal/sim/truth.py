@@ -72,7 +72,8 @@ class TruthProbe:
         self.model = model
         g = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
         self.floor = g(FLOOR)
-        self.surfaces = {g(TASK_SURFACE): TASK_SURFACE, g(SUPPORT_SURFACE): SUPPORT_SURFACE}
+        # The panels the model has: an absent one (`sim.scene.task_surface: null`) has no geom.
+        self.surfaces = {gid: n for n in (TASK_SURFACE, SUPPORT_SURFACE) if (gid := g(n)) >= 0}
         self.body_side: dict[int, tuple[str, str]] = {}
         for side in ("left", "right"):
             for part, body in (("foot", f"{side}_ankle_roll_link"), ("hand", f"{side}_hand_link")):

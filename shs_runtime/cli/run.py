@@ -345,7 +345,25 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     g1 = g1_args(cfg.g1, args)
     if args.arm_sdk:
         g1 = replace(g1, arm_sdk=replace(g1.arm_sdk, enabled=True))
+    if cfg.policy is not None and cfg.bundle is None and cfg.backend == "sim":
+        # A policy that is not an SHS bundle has no use for the bracing panels (the task panel
+        # stands 0.5 m ahead of the robot): an empty floor, unless the configuration sets them.
+        scene = sim.scene
+        if not _yaml_sets(args.config, "task_surface"):
+            scene = replace(scene, task_surface=None)
+        if not _yaml_sets(args.config, "support_surface"):
+            scene = replace(scene, support_surface=None)
+        sim = replace(sim, scene=scene)
     return _safety_args(replace(cfg, sim=sim, g1=g1, viewer=cfg.viewer or args.viewer), args)
+
+
+def _yaml_sets(config: Path | None, panel: str) -> bool:
+    """The --config file names `sim.scene.<panel>` (a panel given, or removed with null)."""
+    if config is None:
+        return False
+    data = load_yaml(config) or {}
+    scene = ((data.get("sim") or {}) if isinstance(data, dict) else {}).get("scene") or {}
+    return isinstance(scene, dict) and panel in scene
 
 
 def g1_args(g1: G1Config, args: argparse.Namespace) -> G1Config:
@@ -714,11 +732,8 @@ def make_controller(
         return controller, task, calibration
     from policies.task import SceneSurfaces, policy_for_scene
 
-    surfaces = SceneSurfaces(
-        task_center=sc.task_surface.center, task_normal=sc.task_surface.normal,
-        support_center=sc.support_surface.center, support_normal=sc.support_surface.normal,
-        start_xy=cfg.sim.initial_base_xy, start_yaw=cfg.sim.initial_yaw,
-    )
+    surfaces = SceneSurfaces.from_scene(sc, start_xy=cfg.sim.initial_base_xy, start_yaw=cfg.sim.initial_yaw,
+                                        who="the policy task")
     controller, task = policy_for_scene(cfg.bundle, surfaces, working_side=sc.working_side, control_dt=control_dt,
                                         pd_period=r.pd_period, support=support)
     return controller, task, CalibrationUse(controller.config.calibration, "scene")
@@ -837,11 +852,13 @@ def make_modular(cfg: RunConfig, calibration: CalibrationUse | None) -> tuple[St
                 f"on backend {cfg.backend} the sim scene's geometry is not used",
                 source="argument", key="--calibration", expected=CALIBRATION_EXPECTED, found="none",
             )  # fmt: skip
+        task_panel = sc.require("task_surface", "the modular task presses on it")
+        support_panel = sc.require("support_surface", "the modular task's nominal calibration (d_hat) is taken from it")
         heading = start_heading(cfg.sim.initial_base_xy, cfg.sim.initial_yaw)
-        cal = surface_calibration(sc.support_surface.center, sc.support_surface.normal, heading,
-                                  task=(sc.task_surface.center, sc.task_surface.normal), working_side=sc.working_side)
+        cal = surface_calibration(support_panel.center, support_panel.normal, heading,
+                                  task=(task_panel.center, task_panel.normal), working_side=sc.working_side)
         calibration = CalibrationUse(cal, "scene")
-        point = surface_target(sc.task_surface.center, sc.task_surface.normal, heading, cfg.force).p_hand_H
+        point = surface_target(task_panel.center, task_panel.normal, heading, cfg.force).p_hand_H
     else:
         point = calibrated_target(calibration.calibration, force=cfg.force, working_side=sc.working_side).p_hand_H
     job = StaticForceJob(

@@ -196,10 +196,11 @@ class DisplayModel:
 
 
 def scene_panels(scene: SceneConfig) -> list[Panel]:
-    """The task and support panels of a sim scene (the enabled ones)."""
+    """The task and support panels of a sim scene (the enabled ones; a panel the scene does not
+    have, `sim.scene.task_surface: null`, is not drawn)."""
     out = []
     for name, cfg in (("task", scene.task_surface), ("support", scene.support_surface)):
-        if cfg.enabled:
+        if cfg is not None and cfg.enabled:
             out.append(panel(name, cfg))
     return out
 

@@ -38,7 +38,7 @@ from hal.robot.description import default_description, quat_to_matrix
 from hal.robot.pinocchio_model import RobotKinematics
 from hal.schema import MaxLen, Range
 from hal.sim.backend import NoiseConfig, SimBackend, SimConfig
-from hal.sim.scene import SceneConfig
+from hal.sim.scene import PANEL_OF, SceneConfig, SurfaceConfig
 from policies.bracing import (
     TIP_FRAME,
     BracingConfig,
@@ -97,7 +97,8 @@ class TrialSpec:
     the nominal geometry) and run the controller on the measured calibration; a failed
     calibration fails the trial. False: the controller is told the nominal geometry."""
     scene: SceneConfig | None = None
-    """The sim scene before randomisation (None: the default scene)."""
+    """The sim scene before randomisation (None: the default scene); it must have the panels the
+    controller uses (`required_panels`)."""
 
     @property
     def key(self) -> str:
@@ -238,16 +239,17 @@ def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
     rng = np.random.default_rng(10_000 + spec.seed)
     scene = spec.scene or SceneConfig()
     if spec.task_friction is not None:
-        scene = dataclasses.replace(
-            scene, task_surface=dataclasses.replace(scene.task_surface, friction=spec.task_friction)
-        )
+        ts = scene.require("task_surface", f"--task-friction {spec.task_friction:g} is its friction")
+        scene = dataclasses.replace(scene, task_surface=dataclasses.replace(ts, friction=spec.task_friction))
     if not spec.randomise:
         return SimConfig(scene=scene, initial_base_xy=foot)
-    ts, ss = scene.task_surface, scene.support_surface
+    # Both factors are drawn whether or not the panel is there: the placement draws after them
+    # stay those of the same seed.
+    k_task, k_support = (float(rng.uniform(*FRICTION_RANGE)) for _ in range(2))
     scene = dataclasses.replace(
         scene,
-        task_surface=dataclasses.replace(ts, friction=ts.friction * float(rng.uniform(*FRICTION_RANGE))),
-        support_surface=dataclasses.replace(ss, friction=ss.friction * float(rng.uniform(*FRICTION_RANGE))),
+        task_surface=_scaled_friction(scene.task_surface, k_task),
+        support_surface=_scaled_friction(scene.support_surface, k_support),
     )
     dxy = rng.uniform(-0.005, 0.005, 2)
     return SimConfig(
@@ -257,6 +259,10 @@ def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
         initial_yaw=float(rng.uniform(-0.01, 0.01)),
         seed=spec.seed,
     )
+
+
+def _scaled_friction(panel: SurfaceConfig | None, k: float) -> SurfaceConfig | None:
+    return None if panel is None else dataclasses.replace(panel, friction=panel.friction * k)
 
 
 def region_geometry(region_name: str, foot: tuple[float, float]) -> RegionGeometry:
@@ -277,6 +283,33 @@ CALIBRATED_SURFACES: dict[str, tuple[Which, ...]] = {
     "modular": ("task",),
     "policy": ("task", "support"),
 }
+
+
+PANEL_USE: dict[Which, str] = {"task": "presses on it", "support": "braces on it"}
+"""What a controller does with each panel it uses (the refusal of a scene without it says so)."""
+
+
+def required_panels(scene: SceneConfig, controller: str, who: str | None = None) -> dict[Which, SurfaceConfig]:
+    """The panels controller `controller` uses (`CALIBRATED_SURFACES`: the bracing, Generic and the
+    policy press on the task surface and brace on the support; the Modular baseline only presses).
+
+    Args:
+        who: what runs it, for the message (default "the <controller> controller").
+
+    Raises:
+        ConfigError: the scene lacks one (`sim.scene.task_surface: null`), naming the key.
+        UnknownNameError: no such controller.
+    """
+    if controller not in CALIBRATED_SURFACES:
+        raise UnknownNameError("controller", controller, CONTROLLERS)
+    who = who or f"the {controller} controller"
+    return {w: scene.require(PANEL_OF[w], f"{who} {PANEL_USE[w]}") for w in CALIBRATED_SURFACES[controller]}
+
+
+def _trial_panels(spec: TrialSpec) -> dict[Which, SurfaceConfig]:
+    """`required_panels` of a trial's scene (refused before the trial calibrates or runs)."""
+    who = f"the {spec.controller} controller of an {spec.experiment} trial"
+    return required_panels(spec.scene or SceneConfig(), spec.controller, who)
 
 
 def stance_foot(name: str, region_name: str) -> tuple[float, float]:
@@ -376,12 +409,12 @@ def build_task(spec: TrialSpec, foot: tuple[float, float], ready: float) -> Stat
 # ---------------------------------------------------------------------------------------
 def surface_truth(cfg: SimConfig, which: Which) -> tuple[FloatArray, float] | None:
     """The sim scene's plane of the task or support surface in the {H} of `cfg`'s placement:
-    (outward unit normal, d-hat [m]); None when the panel is disabled.
+    (outward unit normal, d-hat [m]); None when the panel is disabled or not in the scene.
 
     {H} is the world translated to the configured foot midpoint (on the floor) and turned by
     the configured heading: n_H = Rz(-yaw) n, d = n . (origin - centre)."""
-    s = cfg.scene.task_surface if which == "task" else cfg.scene.support_surface
-    if not s.enabled:
+    s = cfg.scene.panel(PANEL_OF[which])
+    if s is None or not s.enabled:
         return None
     n_w = s.unit_normal()
     origin = np.array([cfg.initial_base_xy[0], cfg.initial_base_xy[1], 0.0])
@@ -457,7 +490,7 @@ def failed_trial(spec: TrialSpec, reason: str, extra: dict[str, Any] | None = No
         p_target=z3,
         shoulder=z3,
         has_cmd=np.zeros(0, dtype=bool),
-        normal_H=np.asarray((spec.scene or SceneConfig()).task_surface.unit_normal()),
+        normal_H=np.asarray(_trial_panels(spec)["task"].unit_normal()),
         windows=task.windows(),
         cycle_starts=task.cycle_starts() if isinstance(task, FigureEight) else [],
         period=task.period if isinstance(task, FigureEight) else 0.0,
@@ -488,9 +521,14 @@ def _not_run_metrics(d: TrialData) -> dict[str, Any]:
 
 
 def run_trial(spec: TrialSpec) -> TrialData:
-    """Run one trial in lockstep (after calibrating, with `spec.calibrate`) and compute its metrics."""
+    """Run one trial in lockstep (after calibrating, with `spec.calibrate`) and compute its metrics.
+
+    Raises:
+        ConfigError: the trial's scene lacks a panel the controller uses (before anything moves).
+    """
     import time
 
+    _trial_panels(spec)
     foot = stance_foot(spec.controller, spec.region)
     sim_cfg = _randomised(spec, foot)
     cal: SurfaceCalibration | None = None
@@ -504,7 +542,7 @@ def run_trial(spec: TrialSpec) -> TrialData:
     ctrl, foot, ready = make_controller(spec.controller, spec.region, spec.bundle, calibration=cal)
     task = build_task(spec, foot, ready)
     backend = SimBackend(sim_cfg)
-    n_world = np.asarray(sim_cfg.scene.task_surface.unit_normal())
+    n_world = np.asarray(sim_cfg.scene.require("task_surface", "the trial measures the force on it").unit_normal())
     sink = EvalSink(backend, task, n_world)
     truth = TruthSink(backend)
     runner = Runner(
@@ -648,11 +686,13 @@ def run_many(
     """Run trials on `executor` (None: `LocalExecutor(jobs)`, `jobs` processes in parallel) with
     a progress bar; the results in the order of `specs`, whatever order they complete in. A trial
     that raises (on any executor) stops the run with its exception; the trials not started are
-    not run."""
+    not run. A trial whose scene lacks a panel its controller uses is refused before any runs."""
     from contextlib import closing
 
     from tqdm import tqdm
 
+    for spec in specs:
+        _trial_panels(spec)
     ex = executor if executor is not None else LocalExecutor(jobs)
     done: dict[int, TrialData] = {}
     with (
@@ -674,7 +714,8 @@ class MainJob:
 
     `calibration`: the surfaces in {H} of the bracing stance on `region` (e.g. measured by
     `shs_runtime.calibrate.sim_calibration` with `probe_config("bracing", region)` on the run's
-    sim config); None: the region's nominal geometry."""
+    sim config); None: the region's nominal geometry. The scene must have both panels
+    (`check_scene`; `sim_config` checks it)."""
 
     force: float = 25.0
     region: str = "T1"
@@ -705,8 +746,24 @@ class MainJob:
         """Run time that covers the whole trajectory [s]."""
         return self.task.t_end + 0.5
 
+    @staticmethod
+    def check_scene(scene: SceneConfig, source: str | None = None) -> None:
+        """Refuse a scene without the panels the main job needs (it presses on the task surface and
+        braces on the support surface), before anything moves.
+
+        Raises:
+            ConfigError: naming `sim.scene.task_surface` (or `support_surface`), found null.
+        """
+        for which, use in PANEL_USE.items():
+            scene.require(PANEL_OF[which], f"the bracing main job {use}", source=source)
+
     def sim_config(self, base: SimConfig) -> SimConfig:
-        """The run's sim config with the robot placed at the support configuration's feet."""
+        """The run's sim config with the robot placed at the support configuration's feet.
+
+        Raises:
+            ConfigError: `base.scene` lacks a panel (`check_scene`).
+        """
+        self.check_scene(base.scene)
         return dataclasses.replace(base, initial_base_xy=self.foot)
 
     def sink(self, backend: SimBackend) -> MainJobSink:
@@ -761,7 +818,8 @@ class MainJobSink(EvalSink):
     (a `shs_runtime.runner.Evaluator`)."""
 
     def __init__(self, job: MainJob, backend: SimBackend) -> None:
-        super().__init__(backend, job.task, np.asarray(backend.config.scene.task_surface.unit_normal()))
+        task_surface = backend.config.scene.require("task_surface", "the bracing main job presses on it")
+        super().__init__(backend, job.task, np.asarray(task_surface.unit_normal()))
         self.job = job
 
     def contribute(self, summary: RunSummary) -> None:

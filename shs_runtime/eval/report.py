@@ -22,7 +22,7 @@ from shs_runtime.eval import metrics as mt
 from shs_runtime.eval import stats as st
 from shs_runtime.eval.experiments import TrialData, save_npz
 
-DEFAULT_TASK_FRICTION = SceneConfig().task_surface.friction
+DEFAULT_TASK_FRICTION = SceneConfig().require("task_surface", "the report's default friction is its").friction
 """The scene's task-surface friction: the Exp. 2 table shows trials at it, the sweep the others."""
 
 #: Paper Table II (hardware, T1): force level -> (Generic e_f, SHS e_f, Generic e_tan, SHS e_tan) [N, cm].
