@@ -29,6 +29,7 @@ _SERIAL = (
     "tests/telemetry/test_robustness.py",
     "tests/runtime/test_cli_calibrate.py",
     "tests/runtime/test_recording_crash.py",
+    "tests/runtime/test_velocity_zenoh.py",
 )
 
 

@@ -102,6 +102,7 @@ from shs_runtime.runner import ActivationCheck, Evaluator, Runner, RunnerConfig,
 from shs_runtime.sinks import Sink, TickRecord
 from shs_runtime.telemetry.config import TelemetryConfig
 from shs_runtime.telemetry.recorder import McapRecorder, format_recording, recording_path
+from shs_runtime.velocity_zenoh import ZenohVelocityConfig
 
 if TYPE_CHECKING:
     from hal.types import RobotState
@@ -170,10 +171,14 @@ class RunConfig:
     before it and the last after it (instead of `velocity`)."""
     velocity_remote: RemoteVelocity | None = None
     """g1: the base-velocity command from the G1 remote's sticks (instead of `velocity`)."""
+    velocity_zenoh: ZenohVelocityConfig = field(default_factory=ZenohVelocityConfig)
+    """The base-velocity command from a Zenoh key, on loopback only (off by default;
+    `shs_runtime.velocity_zenoh`)."""
 
     def validate(self, source: str) -> None:
         given = [k for k, v in (("velocity", self.velocity), ("velocity_schedule", self.velocity_schedule),
-                                ("velocity_remote", self.velocity_remote)) if v]
+                                ("velocity_remote", self.velocity_remote),
+                                ("velocity_zenoh", self.velocity_zenoh.enabled)) if v]
         if len(given) > 1:
             raise ConfigError("one base-velocity source at a time", source=source, key=given[1],
                               expected=f"only {given[0]}", found=", ".join(given))
@@ -307,7 +312,8 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
         raise ConfigError("the remote's sticks are read from the G1's state", source="argument",
                           key="--velocity-remote", expected="--backend g1", found=f"--backend {cfg.backend}")
     given = [k for k, v in (("--velocity", cfg.velocity), ("velocity_schedule", cfg.velocity_schedule),
-                            ("--velocity-remote", cfg.velocity_remote)) if v]
+                            ("--velocity-remote", cfg.velocity_remote),
+                            ("velocity_zenoh", cfg.velocity_zenoh.enabled)) if v]
     if len(given) > 1:
         raise ConfigError("one base-velocity source at a time", source="argument", key=given[1],
                           expected=f"only {given[0]}", found=", ".join(given))
@@ -1024,6 +1030,7 @@ class EventPrinter:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     telemetry = recorder = None
+    velocity_in: Any = None
     use: CalibrationUse | None = None
     failure: Exception | None = None
     try:
@@ -1076,6 +1083,12 @@ def main(argv: list[str] | None = None) -> int:
         backend = plan.backend if plan is not None else make_backend(cfg)
         if cfg.velocity_remote is not None:
             task = remote_velocity_task(backend, cfg.velocity_remote)
+        if cfg.velocity_zenoh.enabled:  # before anything moves: a bad endpoint exits 2
+            from shs_runtime.velocity_zenoh import ZenohVelocity
+
+            velocity_in = ZenohVelocity(cfg.velocity_zenoh)
+            velocity_in.start(source=str(args.config) if args.config else "velocity_zenoh")
+            task = velocity_in.task
         check_wrench(cfg, backend)
         sinks: list[Sink] = [] if args.quiet else [EventPrinter()]
         inline = evaluation_sinks(backend, cfg, job, static)
@@ -1118,10 +1131,15 @@ def main(argv: list[str] | None = None) -> int:
             summary, failure = runner.failed, exc  # it ran: exit 1 with the summary, below
         if viewer is not None:
             viewer.close()
+        if velocity_in is not None:
+            velocity_in.close()
+            summary.sinks["velocity_zenoh"] = velocity_in.stats()
     except CalibrationFailed as exc:
         print(f"shs-run: error: {exc}", file=sys.stderr)
         return _calibration_failed(exc, args)
     except ShsError as exc:
+        if velocity_in is not None:
+            velocity_in.close()
         if telemetry is not None:
             telemetry.close()  # the run never started (the runner closes it after a run)
         if recorder is not None:
