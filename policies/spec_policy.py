@@ -62,8 +62,11 @@ class _Slot:
         self.offset = None if not np.any(slot.offset_values) else slot.offset_values
         self.clip = slot.clip
         self.scale = None if np.all(slot.scale == 1.0) else slot.scale
+        self.constant = type(slot.term).constant
 
     def push(self, tick: TickInput) -> None:
+        if self.constant and self.filled:
+            return  # fixed since the activation (k*, n_S, d_hat)
         x = self.raw
         self.term.fill(tick, x)
         if self.offset is not None:
@@ -73,6 +76,7 @@ class _Slot:
         if self.scale is not None:
             x *= self.scale
         if self.history == 1:
+            self.filled = True
             return
         f = self.frames
         if not self.filled:  # after activation every slot holds the first frame (Isaac Lab's backfill)

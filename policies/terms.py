@@ -159,6 +159,8 @@ class Term:
     Params: ClassVar[type] = NoParams
     needs_task: ClassVar[bool] = False
     """Reads the SHS task reference (k*, calibration): only for SHS specs."""
+    constant: ClassVar[bool] = False
+    """Its value is fixed at activation (filled once by `reset`, not every tick)."""
 
     size: int
 
@@ -343,6 +345,7 @@ class SupportNormal(Term):
     frame = "{H}"
     formula = "calibrated support-surface outward unit normal n_S"
     needs_task = True
+    constant = True
     size = 3
 
     def fill(self, tick: TickInput, out: FloatArray) -> None:
@@ -355,6 +358,7 @@ class SurfaceDistance(Term):
     frame = "{H}"
     formula = "calibrated distance d_hat from the {H} origin to the support-surface plane"
     needs_task = True
+    constant = True
     size = 1
 
     def fill(self, tick: TickInput, out: FloatArray) -> None:
@@ -367,6 +371,7 @@ class KStar(Term):
     frame = "{H}"
     formula = "WBKR reference of the support configuration: s, r_tor, r_s_sh, r_w_sh, r_s_el, r_s_hand"
     needs_task = True
+    constant = True
     size = K_STAR_SIZE
 
     def fill(self, tick: TickInput, out: FloatArray) -> None:
