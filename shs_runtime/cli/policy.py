@@ -218,6 +218,8 @@ class CheckConfig:
     """Time in ACTIVE, after the 2 s ramp and 1 s hold [s]."""
     seed: Annotated[int, Range(0, 2**32 - 1)] = 0
     """Seed of the sim's noise generator."""
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """The base-velocity command of a locomotion policy [m/s, m/s, rad/s]."""
     strict: bool = False
     """Also fail on a fall or any safety fault (an untrained bundle will fall)."""
 
@@ -236,6 +238,8 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
 
     if cfg.seconds <= 0:
         raise ConfigError("must be > 0", source="argument", key="--seconds", found=cfg.seconds)
+    if not (cfg.bundle.is_dir() and (cfg.bundle / MANIFEST_FILE).is_file()):
+        return _run_spec_check(cfg)
     bundle = load_bundle(cfg.bundle)
     runner_cfg = RunnerConfig()
     sim_cfg = SimConfig(scene=SceneConfig(working_side=bundle.working_side), seed=cfg.seed)
@@ -252,6 +256,10 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
                     working_side=bundle.working_side, inline_sinks=[TruthSink(backend)])
     duration = runner_cfg.ramp_duration + runner_cfg.hold_duration + cfg.seconds
     summary = runner.run(duration, handle_signals=False)
+    return _check_result(cfg, controller, summary, runner_cfg)
+
+
+def _check_result(cfg: CheckConfig, controller: Any, summary: Any, runner_cfg: Any) -> dict[str, Any]:
     rep = controller.report()
     ranges = {k: v for k, v in rep["action_range"].items() if v is not None}
     non_finite = [f for f in summary.faults if f["watchdog"] in ("controller", "command")]
@@ -283,6 +291,39 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
     }
 
 
+def _run_spec_check(cfg: CheckConfig) -> dict[str, Any]:
+    """`run_check` for a policy that is not an SHS bundle: on the empty floor, the command
+    `cfg.velocity`, the hand-over to its own pose and gains, then `seconds` in ACTIVE."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from hal.sim.backend import SimBackend, SimConfig
+    from hal.sim.scene import SceneConfig
+    from policies.controller import TaskCommand
+    from policies.importers import load_policy
+    from policies.spec_policy import SpecPolicyController
+    from shs_runtime.eval.truth import TruthSink
+    from shs_runtime.runner import Runner, RunnerConfig
+
+    spec = load_policy(cfg.bundle)
+    if spec.needs_task:
+        raise ConfigError("a policy with SHS task terms is checked from its bundle directory", source=str(spec.path),
+                          key="networks", expected="a bundle directory (manifest.yaml)")
+    controller = SpecPolicyController(spec)
+    runner_cfg = RunnerConfig()
+    decimation = max(1, round(1.0 / (spec.spec.control_hz * runner_cfg.pd_period)))
+    runner_cfg = replace(runner_cfg, control_decimation=decimation)
+    scene = replace(SceneConfig(), task_surface=None, support_surface=None)
+    backend = SimBackend(SimConfig(scene=scene, seed=cfg.seed))
+    v = np.array(cfg.velocity, dtype=float)
+    runner = Runner(backend, controller=controller, task=lambda t: TaskCommand(t=t, base_velocity=v),
+                    config=runner_cfg, inline_sinks=[TruthSink(backend)])
+    duration = runner_cfg.ramp_duration + runner_cfg.hold_duration + runner_cfg.handover_duration + cfg.seconds
+    summary = runner.run(duration, handle_signals=False)
+    return _check_result(cfg, controller, summary, runner_cfg)
+
+
 def format_check(r: dict[str, Any]) -> str:
     lat = r["latency_us"]
     lines = [
@@ -295,6 +336,9 @@ def format_check(r: dict[str, Any]) -> str:
         f"  run           final mode {r['run']['final_mode']}, fell {'YES' if r['run']['fell'] else 'no'}, "
         f"{len(r['run']['faults'])} fault(s)",
     ]
+    bv = (r["run"].get("truth") or {}).get("base_velocity")
+    if bv:
+        lines.append(f"  base velocity vx {bv['vx']:+.3f} vy {bv['vy']:+.3f} m/s, wz {bv['wz']:+.3f} rad/s (ACTIVE)")
     lines += [f"    tick {f['tick']}: {f['watchdog']} -> {f['level']}: {f['reason']}" for f in r["run"]["faults"]]
     if r["action_range"]:
         lines.append("  action range per joint (policy order):")
@@ -321,7 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("terms", help="list the observation terms a spec can use")
     t.add_argument("--json", action="store_true", help="print JSON")
     c = sub.add_parser("check", help="load, run a few seconds in the sim, report actions and latency")
-    c.add_argument("bundle", type=Path, help="bundle directory")
+    c.add_argument("bundle", type=Path, metavar="PATH", help="a bundle directory or any policy (spec, ONNX, export)")
+    c.add_argument("--velocity", type=float, nargs=3, metavar=("VX", "VY", "WZ"), default=(0.0, 0.0, 0.0),
+                   help="base-velocity command of a locomotion policy (default: stand)")
     c.add_argument("--seconds", type=arg_type(CheckConfig, "seconds"), default=3.0,
                    help="time in ACTIVE [s] (default 3)")
     c.add_argument("--seed", type=arg_type(CheckConfig, "seed"), default=0, help="sim noise seed")
@@ -364,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"shs-policy: {len(missing)} part(s) to fill in (marked FILL_IN): "
                       + "; ".join(f"{k}: {why}" for k, why in missing), file=sys.stderr)
             return 0
-        r = run_check(CheckConfig(bundle=args.bundle, seconds=args.seconds, seed=args.seed, strict=args.strict))
+        r = run_check(CheckConfig(bundle=args.bundle, seconds=args.seconds, seed=args.seed, strict=args.strict,
+                                  velocity=tuple(args.velocity)))
     except ShsError as exc:
         print(f"shs-policy: error: {exc}", file=sys.stderr)
         return 2

@@ -170,3 +170,11 @@ def test_shs_policy_inspect_and_spec_round_trip(tmp_path, capsys):
     )
     assert policy_main(["terms", "--json"]) == 0
     assert {t["name"] for t in json.loads(capsys.readouterr().out)} >= {"gait_phase", "velocity_command", "k_star"}
+
+
+def test_shs_policy_check_runs_any_policy_on_the_empty_floor(capsys):
+    assert policy_main(["check", str(RL_LAB), "--seconds", "3", "--velocity", "0.4", "0", "0", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["ok"] and r["policy_ticks"] == 150 and not r["run"]["fell"]
+    assert r["run"]["truth"]["base_velocity"]["vx"] > 0.15
+    assert set(r["latency_us"]) == {"observation", "policy", "step"}
