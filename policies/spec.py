@@ -82,6 +82,8 @@ MAX_NETWORKS = 8
 MAX_TERMS = 64
 MAX_HISTORY = 64
 JointNames = Annotated[tuple[str, ...], MaxLen(MAX_JOINTS)]
+ActionClip = Annotated[float, Range(0.0, 1000.0, lo_open=True)]
+"""A bound on |a| [action units]."""
 Number = Annotated[float, Range(-1e6, 1e6)]
 PerElement = Number | Annotated[tuple[Number, ...], MaxLen(4096)]
 """One value for every element of a term, or one per element."""
@@ -132,8 +134,9 @@ class ActionMapSpec:
     """[rad per action unit]: one value, or per joint name (every joint of `joints`)."""
     offset: Literal["default_pose"] | Annotated[dict[str, JointAngle], MaxLen(MAX_JOINTS)] = "default_pose"
     """The target at zero action: the spec's default pose, or per joint name [rad]."""
-    clip: Annotated[float, Range(0.0, 1000.0, lo_open=True)] | None = None
-    """|a| clipped to this before the mapping and the `last_action` term (None: no clip)."""
+    clip: ActionClip | Annotated[dict[str, ActionClip], MaxLen(MAX_JOINTS)] | None = None
+    """|a| clipped to this before the mapping and the `last_action` term: one value, or per joint
+    name (every joint of `joints`); None: no clip."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -218,6 +221,8 @@ class LoadedNetwork:
     action_scale: FloatArray
     action_offset: FloatArray
     """Per output element [rad]."""
+    action_clip: FloatArray | None = None
+    """|a| bound per output element (None: no clip)."""
     mean: FloatArray | None = None
     std: FloatArray | None = None
 
@@ -400,6 +405,7 @@ def check_spec(spec: PolicySpec, path: Path, desc: RobotDescription | None = Non
             if n.action.offset == "default_pose"
             else _action_values(n.action.offset, joints, src, f"{key}.action.offset")
         )
+        clip = None if n.action.clip is None else _action_values(n.action.clip, joints, src, f"{key}.action.clip")
         info = _check_network(path.parent / n.file, n, size, len(joints), src=src, key=key)
         mean = std = None
         if n.normalizer.kind == "mean_std":
@@ -431,6 +437,7 @@ def check_spec(spec: PolicySpec, path: Path, desc: RobotDescription | None = Non
                 action_idx=idx,
                 action_scale=scale,
                 action_offset=offset,
+                action_clip=clip,
                 mean=mean,
                 std=std,
             )

@@ -137,7 +137,8 @@ class _Network:
         self.inv_std = None if net.std is None else 1.0 / net.std
         self.norm_clip = net.spec.normalizer.clip
         self._tmp = np.zeros(net.input_size)
-        self.clip = net.spec.action.clip
+        self.clip = None if net.action_clip is None else net.action_clip.astype(np.float32)
+        self.neg_clip = None if self.clip is None else -self.clip
         self.binding = self.session.io_binding()
         self.binding.bind_input(
             net.onnx.input_name, "cpu", 0, np.float32, [1, net.input_size], self.input.ctypes.data
@@ -159,9 +160,9 @@ class _Network:
         # No RunOptions: passing one costs ~30 us per call in onnxruntime 1.32.
         self.session.run_with_iobinding(self.binding)
         a = self.output[0]
-        if self.clip is not None:
+        if self.clip is not None and self.neg_clip is not None:
             np.minimum(a, self.clip, out=a)
-            np.maximum(a, -self.clip, out=a)
+            np.maximum(a, self.neg_clip, out=a)
         return a
 
 

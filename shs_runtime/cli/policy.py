@@ -151,10 +151,15 @@ def describe_spec(spec: LoadedSpec) -> dict[str, Any]:
     for d, net in zip(nets, spec.networks, strict=True):
         d.update(sha256=net.onnx.sha256, opset=net.onnx.opset, input_shape=list(net.onnx.input_shape),
                  output_shape=list(net.onnx.output_shape), normalizer=net.spec.normalizer.kind,
-                 history_order=net.spec.history_order, action_clip=net.spec.action.clip)
+                 history_order=net.spec.history_order,
+                 action_clip=None if net.action_clip is None else _compact_values(net.action_clip))
     return {"spec": str(spec.path), "name": s.name, "robot": s.robot, "control_hz": s.control_hz,
             "needs_task": spec.needs_task, "networks": nets, "joints": joints, "held": held,
             "provenance": s.provenance, "notes": list(spec.notes)}
+
+
+def _compact_values(v: Any) -> float | list[float]:
+    return float(v[0]) if len(v) and all(x == v[0] for x in v) else [float(x) for x in v]
 
 
 def format_spec(d: dict[str, Any]) -> str:

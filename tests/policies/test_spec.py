@@ -284,3 +284,21 @@ def test_an_onnx_file_without_a_spec_is_refused(tmp_path):
     onnx.save(_linear(4, 2), str(p))
     with pytest.raises(SpecError, match=METADATA_SPEC):
         load_spec(p)
+
+
+def test_the_action_clip_may_be_per_joint(tmp_path, desc):
+    W = np.zeros((47, 12))
+    W[6, :] = 1.0  # every action = the command's vx
+    d = _spec(desc)
+    d["networks"][0]["action"]["clip"] = {j: (0.1 if "knee" in j else 0.3) for j in LEGS}
+    s = load_spec(_write(tmp_path, d, _linear(47, 12, W)))
+    ctrl = SpecPolicyController(s)
+    st = _state(desc)
+    ctrl.reset(st, CTX)
+    t = ctrl.step(st, TaskCommand(t=0.0, base_velocity=np.array([0.6, 0.0, 0.0])))
+    for j in LEGS:
+        i = desc.joint_index(j)
+        assert t.q[i] == pytest.approx(desc.keyframe_q()[i] + 0.25 * (0.1 if "knee" in j else 0.3), abs=1e-6)
+    d["networks"][0]["action"]["clip"] = {"left_knee_joint": 0.1}
+    e = _refused(tmp_path, d)
+    assert e.key == "networks[0].action.clip" and "exactly the network's joints" in str(e)
