@@ -233,6 +233,11 @@ FRICTION_RANGE = (0.75, 1.25)
 """Per-trial factor on both hands' surface friction (the paper randomises hand-surface friction
 in training; a controller sees only its nominal value): 0.225..0.375 around the task surface's
 0.3 (docs/experiments.md, "Task-surface friction")."""
+TRIAL_STALL_S = 30.0
+"""Wall time after which a trial's controller step counts as stalled [s]: the runner's 1 s is for
+a hung controller on an operator's run; an experiment shares the machine with other jobs (at load
+9 a calibration-probe step passed 1 s and two trials were lost), and a lockstep trial's result does
+not depend on how long a step takes, so only a real hang should end it."""
 
 
 def _randomised(spec: TrialSpec, foot: tuple[float, float]) -> SimConfig:
@@ -468,7 +473,8 @@ def calibrate_trial(spec: TrialSpec, sim_cfg: SimConfig) -> tuple[Calibration, d
 
     surfaces = CALIBRATED_SURFACES[spec.controller]
     w0 = time.perf_counter()
-    out = sim_calibration(sim_cfg, surfaces=surfaces, probe_config=probe_config(spec.controller, spec.region))
+    out = sim_calibration(sim_cfg, surfaces=surfaces, probe_config=probe_config(spec.controller, spec.region),
+                          runner_config=RunnerConfig(lockstep_stall_s=TRIAL_STALL_S))
     m = calibration_metrics(out, sim_cfg, surfaces)
     m["cal_wall_s"] = time.perf_counter() - w0
     return out, m
@@ -550,7 +556,7 @@ def run_trial(spec: TrialSpec) -> TrialData:
         controller=ctrl,
         task=task,
         inline_sinks=[truth, sink],
-        config=RunnerConfig(finally_damping_s=0.05),
+        config=RunnerConfig(finally_damping_s=0.05, lockstep_stall_s=TRIAL_STALL_S),
     )
     duration = task.t_end + 0.5
     w0 = time.perf_counter()
