@@ -292,6 +292,12 @@ class PolicyBundle:
 # ---------------------------------------------------------------------------------------
 # loading
 # ---------------------------------------------------------------------------------------
+def is_bundle_dir(path: str | Path) -> bool:
+    """A directory laid out as an SHS bundle: a manifest, or a `body.onnx` carrying the contract."""
+    p = Path(path)
+    return p.is_dir() and (os.path.lexists(p / MANIFEST_FILE) or (p / "body.onnx").is_file())
+
+
 def load_bundle(path: str | Path, desc: RobotDescription | None = None) -> PolicyBundle:
     """Load and validate a bundle directory.
 

@@ -30,7 +30,7 @@ import numpy as np
 from hal.errors import ConfigError
 from hal.robot.description import RobotDescription, default_description
 from hal.schema import parse_yaml, read_text
-from policies.bundle import MANIFEST_FILE, load_onnx_model, onnx_metadata
+from policies.bundle import MANIFEST_FILE, is_bundle_dir, load_onnx_model, onnx_metadata
 from policies.spec import METADATA_SPEC, SPEC_FORMAT, LoadedSpec, SpecError, check_spec, load_spec, parse_spec
 
 FILL_IN = "FILL_IN"
@@ -90,7 +90,7 @@ def load_policy(path: str | Path, desc: RobotDescription | None = None) -> Loade
             (naming them, and `shs-policy spec --from` to write a spec to complete).
     """
     p = Path(path)
-    if p.is_dir() and (p / MANIFEST_FILE).is_file():
+    if is_bundle_dir(p):
         from policies.bundle_spec import spec_from_bundle  # SHS bundles keep their own loader
 
         return spec_from_bundle(p, desc)

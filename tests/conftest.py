@@ -30,6 +30,7 @@ _SERIAL = (
     "tests/runtime/test_cli_calibrate.py",
     "tests/runtime/test_recording_crash.py",
     "tests/runtime/test_velocity_zenoh.py",
+    "tests/corpus/test_console_scripts.py",  # each refusal must come within 5 s of wall time
 )
 
 

@@ -26,7 +26,7 @@ from typing import Annotated, Any
 
 from hal.errors import ConfigError, ShsError
 from hal.schema import Range, arg_type
-from policies.bundle import MANIFEST_FILE, PolicyBundle, load_bundle, manifest_to_dict
+from policies.bundle import PolicyBundle, is_bundle_dir, load_bundle, manifest_to_dict
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, format_layout, layout_table
 from policies.spec import LoadedSpec
 from policies.wbkr import K_STAR_PARTS, K_T_PARTS
@@ -243,7 +243,7 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
 
     if cfg.seconds <= 0:
         raise ConfigError("must be > 0", source="argument", key="--seconds", found=cfg.seconds)
-    if not (cfg.bundle.is_dir() and (cfg.bundle / MANIFEST_FILE).is_file()):
+    if not is_bundle_dir(cfg.bundle):
         return _run_spec_check(cfg)
     bundle = load_bundle(cfg.bundle)
     runner_cfg = RunnerConfig()
@@ -385,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "inspect":
-            if args.bundle.is_dir() and (args.bundle / MANIFEST_FILE).is_file():
+            if is_bundle_dir(args.bundle):
                 d = describe(load_bundle(args.bundle))
                 print(json.dumps(d, indent=2, default=str) if args.json else format_description(d))
                 return 0

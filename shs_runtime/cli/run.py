@@ -83,6 +83,7 @@ from hal.robot.description import Side
 from hal.schema import MaxLen, Range, arg_type, check_field, from_dict, load_yaml
 from hal.sim.backend import SimBackend, SimConfig
 from hal.sim.viewer import SimViewer
+from policies.bundle import is_bundle_dir
 from policies.controller import Controller
 from policies.dual_policy import SupportReference
 from safety.config import load_safety_config
@@ -317,7 +318,7 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     if len(given) > 1:
         raise ConfigError("one base-velocity source at a time", source="argument", key=given[1],
                           expected=f"only {given[0]}", found=", ".join(given))
-    if cfg.policy is not None and cfg.bundle is None and (Path(cfg.policy) / "manifest.yaml").is_file():
+    if cfg.policy is not None and cfg.bundle is None and is_bundle_dir(cfg.policy):
         cfg = replace(cfg, bundle=cfg.policy)  # an SHS bundle: its own loader and task
     if cfg.controller not in CONTROLLERS:
         from shs_runtime.controllers import is_user_controller, load_user_controller
