@@ -10,16 +10,23 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Annotated, Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hal.errors import ConfigError
 from hal.robot.description import NUM_JOINTS, Side
+from hal.schema import Range
 from hal.types import JointTargets, RobotState
 
 FloatArray = NDArray[np.float64]
+
+
+LinearSpeed = Annotated[float, Range(-3.0, 3.0)]
+"""A commanded base speed [m/s] (the G1 walks at up to ~2 m/s)."""
+YawRate = Annotated[float, Range(-3.0, 3.0)]
+"""A commanded yaw rate [rad/s]."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,7 +30,8 @@ _SERIAL = (
     "tests/runtime/test_cli_calibrate.py",
     "tests/runtime/test_recording_crash.py",
     "tests/runtime/test_velocity_zenoh.py",
-    "tests/corpus/test_console_scripts.py",  # each refusal must come within 5 s of wall time
+    "tests/corpus/test_console_scripts.py",  # each refusal within 5 s of wall time
+    "tests/dashboard/test_live.py",  # a live Zenoh stream against wall-clock timeouts
 )
 
 

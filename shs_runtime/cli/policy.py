@@ -27,6 +27,7 @@ from typing import Annotated, Any
 from hal.errors import ConfigError, ShsError
 from hal.schema import Range, arg_type
 from policies.bundle import PolicyBundle, is_bundle_dir, load_bundle, manifest_to_dict
+from policies.controller import LinearSpeed, YawRate
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, format_layout, layout_table
 from policies.spec import LoadedSpec
 from policies.wbkr import K_STAR_PARTS, K_T_PARTS
@@ -223,7 +224,7 @@ class CheckConfig:
     """Time in ACTIVE, after the 2 s ramp and 1 s hold [s]."""
     seed: Annotated[int, Range(0, 2**32 - 1)] = 0
     """Seed of the sim's noise generator."""
-    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity: tuple[LinearSpeed, LinearSpeed, YawRate] = (0.0, 0.0, 0.0)
     """The base-velocity command of a locomotion policy [m/s, m/s, rad/s]."""
     strict: bool = False
     """Also fail on a fall or any safety fault (an untrained bundle will fall)."""

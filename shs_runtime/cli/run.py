@@ -84,7 +84,7 @@ from hal.schema import MaxLen, Range, arg_type, check_field, from_dict, load_yam
 from hal.sim.backend import SimBackend, SimConfig
 from hal.sim.viewer import SimViewer
 from policies.bundle import is_bundle_dir
-from policies.controller import Controller
+from policies.controller import Controller, LinearSpeed, YawRate
 from policies.dual_policy import SupportReference
 from safety.config import load_safety_config
 from safety.estop import EStopConfig, KeyboardEStop, ZenohEStop
@@ -112,10 +112,6 @@ if TYPE_CHECKING:
     from shs_runtime.eval.static_force import StaticForceJob
     from shs_runtime.telemetry.zenoh_sink import ZenohTelemetry
 
-LinearSpeed = Annotated[float, Range(-3.0, 3.0)]
-"""A commanded base speed [m/s] (the G1 walks at up to ~2 m/s)."""
-YawRate = Annotated[float, Range(-3.0, 3.0)]
-"""A commanded yaw rate [rad/s]."""
 
 
 @dataclass(frozen=True, kw_only=True)
