@@ -58,7 +58,15 @@ MJLAB_TERMS: dict[str, str | None] = {
     "command": "velocity_command",
     "twist": "velocity_command",
     "base_lin_vel": None,
+    # Term names are the task config's own: Isaac Lab's mdp names are common too.
+    "velocity_commands": "velocity_command",
+    "joint_pos_rel": "joint_pos_rel",
+    "joint_vel_rel": "joint_vel",
+    "last_action": "last_action",
+    "gait_phase": "gait_phase",
 }
+MJLAB_GAIT_PERIOD_KEY = "gait_period"
+"""Not an mjlab key: the period [s] of a `gait_phase` term, when an exporter records it."""
 MJLAB_UNMEASURABLE = {
     "base_lin_vel": "the base's linear velocity is not reported by the robot (it needs a state estimator)"
 }
@@ -408,6 +416,13 @@ def import_mjlab(onnx_file: Path, meta: dict[str, str], desc: RobotDescription) 
             imp.missing.append((f"{key}.term", f"observation term '{name}': {why}"))
             continue
         t: dict[str, Any] = {"term": ours}
+        if ours == "gait_phase":
+            period = meta.get(MJLAB_GAIT_PERIOD_KEY)
+            if period is None:
+                t["params"] = {"period_s": f"{FILL_IN}: the gait period [s]"}
+                imp.missing.append((f"{key}.params.period_s", "the gait phase's period is not recorded"))
+            else:
+                t["params"] = {"period_s": float(period)}
         if i < len(scales) and scales[i] not in ("1.000", "1.0", "1"):
             parts = [float(x) for x in scales[i].split(";")]
             t["scale"] = parts[0] if len(parts) == 1 else parts
