@@ -10,7 +10,7 @@ if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[dev,cluster]"
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[dev,cluster,train]"
 # The dashboard's browser test needs Chromium (Debian package; ~20 s). Installed only where that
 # needs no prompt (root with apt, as on CI); elsewhere the test skips and says why.
 if [ ! -x /usr/bin/chromium ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then

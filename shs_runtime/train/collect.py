@@ -1,0 +1,369 @@
+"""Episodes for DAgger: the teacher labels every tick while the teacher, the student or a blend drives.
+
+An episode is one lockstep sim run through the real `Runner` (ramp, hold, then ACTIVE) of a
+`DaggerController`, which on every control tick:
+
+1. passes the reported state (plus the episode's base-attitude drift on the IMU) to the
+   teacher (`BracingController`, stateful: its phases advance with its own clock, so it runs on
+   every tick of the episode, in shadow while the student drives) and takes its targets q*_T;
+   its label is the action that maps to them exactly, ``a_T = (q*_T - q0) / scale`` per joint;
+2. runs the student, a `DualPolicyController` on the current bundle: the SHS-143 observation
+   is built by the runtime's own code, with a_{t-1} set to the action that was executed at the
+   previous tick (the teacher's, the student's or their blend), and normalised and run by ONNX
+   Runtime exactly as in deployment;
+3. records (o_t, a_T) and executes ``a = beta a_T + (1 - beta) a_S`` (beta 1: the teacher
+   drives, round 0; beta 0: the student drives).
+
+Everything an episode varies is drawn from its seed (`EpisodeSpec`): the region (T1 or a
+generated one with its TRSO solution), the task (figure-eights of varying period, size,
+direction and force, or point targets with force steps, forces 0-60 N, starting 5.2-9.8 s
+into the run so commands also arrive before the teacher is braced), and the domain
+randomisation (`Randomisation`). The teacher and the student see only what the robot reports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibration.surfaces import SurfaceCalibration
+from hal.sim.backend import NoiseConfig, SimBackend, SimConfig
+from hal.types import JointTargets, RobotState
+from policies.bracing import BracingConfig, BracingController, Phase
+from policies.bundle import load_bundle
+from policies.controller import ControllerContext, TaskCommand
+from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
+from shs_runtime.eval.experiments import FRICTION_RANGE, RUNNER_PREP
+from shs_runtime.eval.truth import TruthSink
+from shs_runtime.runner import Runner, RunnerConfig
+from shs_runtime.tasks import RegionGeometry
+from shs_runtime.train.regions import RegionSource, TrainingRegion, load_training_region
+
+FloatArray = NDArray[np.float64]
+CONTROL_DT = 0.02
+"""Control period [s] (50 Hz)."""
+PHASES = tuple(p.value for p in Phase)
+"""Teacher phase names; an episode records each tick's phase as its index here."""
+POLICY_TASK_START = RUNNER_PREP + 2.0 + 0.2
+"""Runner time of the first command in the experiments' policy trials [s]
+(`shs_runtime.eval.experiments.make_controller` gives the policy 2 s before commands)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Randomisation:
+    """Domain randomisation of the training episodes (the paper's list, Sec. IV-B)."""
+
+    friction: tuple[float, float] = FRICTION_RANGE
+    """Factor on each panel's friction (the trials' range)."""
+    solref_timeconst: tuple[float, float] = (0.008, 0.014)
+    """Contact compliance: MuJoCo solref time constant [s] (default 0.01)."""
+    support_shift: float = 0.006
+    """Support panel moved along its normal by up to this, unknown to the controllers [m]."""
+    placement_xy: float = 0.005
+    """Robot placement error [m] (the trials': +-5 mm)."""
+    placement_yaw: float = 0.01
+    """Heading error [rad] (the trials')."""
+    calibration_residual: float = 0.003
+    """Extra error of each told d_hat, on top of the placement's [m] (sd; clipped at 2 sd)."""
+    noise_scale: tuple[float, float] = (0.5, 1.5)
+    """Factor on the trials' sensor noise (q 0.5 mrad, dq 0.02 rad/s, gyro, acc, F/T)."""
+    attitude_drift: float = 0.005
+    """Largest roll/pitch drift of the reported IMU attitude over 30 s [rad] (~0.3 deg)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class EpisodeSpec:
+    """One episode; everything else is drawn from `seed`."""
+
+    index: int
+    seed: int
+    region: RegionSource
+    bundle: str
+    """The student's bundle directory (round 0: an untrained one, ignored by beta 1)."""
+    beta: float = 1.0
+    """Teacher share of the executed action (1: teacher drives, 0: student drives)."""
+    task_time: tuple[float, float] = (12.0, 20.0)
+    """Duration of the commanded part [s]."""
+    randomise: Randomisation | None = field(default_factory=Randomisation)
+    """None: the nominal scene, no noise, no drift."""
+
+
+# ---------------------------------------------------------------------------------------
+# tasks
+# ---------------------------------------------------------------------------------------
+class SampledTask:
+    """A command trajectory sampled at the control rate: runner time -> `TaskCommand`."""
+
+    def __init__(self, t_start: float, p_H: FloatArray, force: FloatArray, normal_H: FloatArray, kind: str) -> None:
+        self.t_start = t_start
+        self.p = np.asarray(p_H, dtype=float)
+        self.f = np.asarray(force, dtype=float)
+        self.normal_H = np.asarray(normal_H, dtype=float)
+        self.kind = kind
+        self.t_end = t_start + CONTROL_DT * len(self.f)
+
+    def __call__(self, t: float) -> TaskCommand | None:
+        if t < self.t_start or t >= self.t_end:
+            return None
+        i = min(int((t - self.t_start) / CONTROL_DT + 1e-6), len(self.f) - 1)
+        return TaskCommand(t=t - self.t_start, p_hand_H=self.p[i], force=float(self.f[i]), normal_H=self.normal_H)
+
+
+def _force_profile(rng: np.random.Generator, n: int, f_max: float) -> FloatArray:
+    """Constant (60 %) or piecewise-linear between levels every 3-5 s (variable force)."""
+    if rng.random() < 0.6:
+        return np.full(n, float(rng.uniform(0.0, f_max)))
+    knots_t = [0.0]
+    while knots_t[-1] < n * CONTROL_DT:
+        knots_t.append(knots_t[-1] + float(rng.uniform(3.0, 5.0)))
+    levels = rng.uniform(0.0, f_max, len(knots_t))
+    return np.interp(np.arange(n) * CONTROL_DT, knots_t, levels)
+
+
+def sample_task(rng: np.random.Generator, geo: RegionGeometry, t_start: float, duration: float,
+                f_max: float = 60.0) -> SampledTask:
+    """A figure-eight (half of the episodes) or point targets with force steps on the region."""
+    n = max(1, round(duration / CONTROL_DT))
+    t = np.arange(n) * CONTROL_DT
+    hu, hv = geo.half_size
+    if rng.random() < 0.5:
+        lead = float(rng.uniform(2.5, 3.5))
+        period = float(rng.uniform(6.0, 12.0))
+        cov = float(rng.uniform(0.5, 0.95))
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        w = 2.0 * math.pi / period
+        s = np.clip(t - lead, 0.0, None)
+        p = (geo.centre_H[None, :] + (cov * hu * np.sin(sign * w * s))[:, None] * geo.u_H[None, :]
+             + (cov * hv * np.sin(2.0 * w * s))[:, None] * geo.v_H[None, :])
+        return SampledTask(t_start, p, _force_profile(rng, n, f_max), geo.normal_H, "figure_eight")
+    # points: move (smoothstep, 0.6-1.5 s) then hold 2-3.5 s at a force level, repeated
+    p = np.zeros((n, 3))
+    f = np.zeros(n)
+    cur = geo.centre_H + rng.uniform(-hu, hu) * geo.u_H + rng.uniform(-hv, hv) * geo.v_H
+    i = 0
+    first = True
+    while i < n:
+        nxt = geo.centre_H + rng.uniform(-hu, hu) * geo.u_H + rng.uniform(-hv, hv) * geo.v_H
+        level = 0.0 if rng.random() < 0.1 else float(rng.uniform(0.0, f_max))
+        k_move = 0 if first else round(float(rng.uniform(0.6, 1.5)) / CONTROL_DT)
+        k_hold = round(float(rng.uniform(2.0, 3.5) + (2.5 if first else 0.0)) / CONTROL_DT)
+        if first:
+            nxt = cur
+        f_prev = f[i - 1] if i > 0 else level
+        for k in range(k_move):
+            if i >= n:
+                break
+            a = (k + 1) / k_move
+            a = a * a * (3.0 - 2.0 * a)
+            p[i] = cur + a * (nxt - cur)
+            f[i] = f_prev
+            i += 1
+        for _ in range(k_hold):
+            if i >= n:
+                break
+            p[i] = nxt
+            f[i] = level
+            i += 1
+        cur = nxt
+        first = False
+    return SampledTask(t_start, p, f, geo.normal_H, "points")
+
+
+# ---------------------------------------------------------------------------------------
+# the controller that runs teacher and student together
+# ---------------------------------------------------------------------------------------
+def _quat_mul(a: FloatArray, b: FloatArray) -> FloatArray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+class DaggerController:
+    """Teacher and student on one state stream; records (o_t, a_T), executes the blend.
+
+    Args:
+        teacher: the bracing controller (labels every tick).
+        student: the dual-policy controller on the current bundle (builds o_t).
+        beta: teacher share of the executed action.
+        drift_rate: roll/pitch drift of the reported IMU attitude [rad/s] (2,).
+    """
+
+    name = "dagger"
+
+    def __init__(self, teacher: BracingController, student: DualPolicyController, beta: float,
+                 drift_rate: FloatArray | None = None) -> None:
+        self.teacher = teacher
+        self.student = student
+        self.beta = float(beta)
+        self.drift_rate = np.zeros(2) if drift_rate is None else np.asarray(drift_rate, dtype=float)
+        self.nets = student.networks  # arm then body: the order of a_t and of the labels
+        self.q0 = [n.net.action_offset for n in self.nets]
+        self.scale = [n.net.action_scale for n in self.nets]
+        self.idx = [n.net.action_idx for n in self.nets]
+        self.obs: list[NDArray[np.float32]] = []
+        self.labels: list[NDArray[np.float32]] = []
+        self.phase: list[int] = []
+        self.gap: list[float] = []
+        """Mean |a_S - a_T| per tick (how far the student is from the teacher)."""
+        self._t = 0.0
+        self._phase_index = {p: i for i, p in enumerate(PHASES)}
+
+    def _reported(self, state: RobotState) -> RobotState:
+        if not np.any(self.drift_rate):
+            return state
+        rx, ry = self.drift_rate * self._t
+        dq = _quat_mul(np.array([math.cos(rx / 2), math.sin(rx / 2), 0.0, 0.0]),
+                       np.array([math.cos(ry / 2), 0.0, math.sin(ry / 2), 0.0]))
+        return dataclasses.replace(state, imu_quat=_quat_mul(dq, np.asarray(state.imu_quat, dtype=float)))
+
+    def reset(self, state: RobotState, context: ControllerContext) -> None:
+        self._t = 0.0
+        s = self._reported(state)
+        self.teacher.reset(s, context)
+        self.student.reset(s, context)
+
+    def step(self, state: RobotState, command: TaskCommand | None) -> JointTargets:
+        s = self._reported(state)
+        self._t += CONTROL_DT
+        qt = np.asarray(self.teacher.step(s, command).q)
+        self.student.step(s, command)  # o_t with a_{t-1} = the executed action (set below)
+        obs = self.student.observation
+        labels = [(qt[i] - q0) / sc for i, q0, sc in zip(self.idx, self.q0, self.scale, strict=True)]
+        self.obs.append(obs.astype(np.float32))
+        self.labels.append(np.concatenate(labels).astype(np.float32))
+        self.phase.append(self._phase_index[self.teacher.phase.value])
+        q = np.array(qt)
+        gap = 0.0
+        for n, a_t, i, q0, sc in zip(self.nets, labels, self.idx, self.q0, self.scale, strict=True):
+            a_s = n.action.astype(float)  # the student's (clipped) output of this tick
+            gap += float(np.abs(a_s - a_t).sum())
+            a = self.beta * a_t + (1.0 - self.beta) * a_s
+            if n.clip is not None:
+                a = np.clip(a, -n.clip, n.clip)
+            n.action[:] = a  # a_{t-1} of the next observation
+            if self.beta < 1.0:
+                q[i] = q0 + sc * a
+        self.gap.append(gap / 29.0)
+        return JointTargets(q=q, kp=self.student.kp, kd=self.student.kd)
+
+
+# ---------------------------------------------------------------------------------------
+# one episode
+# ---------------------------------------------------------------------------------------
+@dataclass
+class EpisodeResult:
+    """What one episode recorded (ACTIVE control ticks only)."""
+
+    spec: EpisodeSpec
+    obs: NDArray[np.float32]
+    """o_t before normalisation (N, 143)."""
+    labels: NDArray[np.float32]
+    """The teacher's action a_T (N, 29): arm joints then body joints, the bundle's order."""
+    phase: NDArray[np.int8]
+    """The teacher's phase per tick (index into `PHASES`)."""
+    fell: bool
+    final_mode: str
+    task_kind: str
+    mean_force: float
+    gap: float
+    """Mean |a_S - a_T| over the episode (action units)."""
+    wall_s: float
+    sim_s: float
+    faults: list[str] = field(default_factory=list)
+
+
+def episode_setup(spec: EpisodeSpec) -> tuple[TrainingRegion, SimConfig, SurfaceCalibration, FloatArray,
+                                              SampledTask]:
+    """(region, sim config, the calibration the controllers are told, IMU drift rate, task) of `spec`."""
+    rng = np.random.default_rng(spec.seed)
+    reg = load_training_region(spec.region)
+    scene = reg.scene()
+    cal = reg.calibration()
+    foot = reg.foot
+    r = spec.randomise
+    drift = np.zeros(2)
+    sim = SimConfig(scene=scene, initial_base_xy=foot, seed=spec.seed)
+    if r is not None:
+        ts, ss = scene.task_surface, scene.support_surface
+        assert ts is not None and ss is not None
+        k_t, k_s = (float(rng.uniform(*r.friction)) for _ in range(2))
+        shift = float(rng.uniform(-r.support_shift, r.support_shift))
+        n_s = ss.unit_normal()
+        sc = np.asarray(ss.center) - shift * n_s
+        scene = dataclasses.replace(
+            scene,
+            task_surface=dataclasses.replace(ts, friction=ts.friction * k_t),
+            support_surface=dataclasses.replace(ss, friction=ss.friction * k_s,
+                                                center=(float(sc[0]), float(sc[1]), float(sc[2]))),
+            contact=dataclasses.replace(scene.contact, solref=(float(rng.uniform(*r.solref_timeconst)),
+                                                               scene.contact.solref[1])),
+        )
+        ns = float(rng.uniform(*r.noise_scale))
+        dxy = rng.uniform(-r.placement_xy, r.placement_xy, 2)
+        sim = SimConfig(
+            scene=scene,
+            noise=NoiseConfig(q=5e-4 * ns, dq=0.02 * ns, gyro=0.005 * ns, acc=0.05 * ns, wrench_force=0.5 * ns),
+            initial_base_xy=(foot[0] + float(dxy[0]), foot[1] + float(dxy[1])),
+            initial_yaw=float(rng.uniform(-r.placement_yaw, r.placement_yaw)),
+            seed=spec.seed,
+        )
+        res = np.clip(rng.normal(0.0, r.calibration_residual, 2), -2 * r.calibration_residual,
+                      2 * r.calibration_residual)
+        task_p, sup_p = cal.plane("task"), cal.plane("support")
+        cal = dataclasses.replace(
+            cal,
+            task_surface=dataclasses.replace(task_p, distance_m=task_p.distance_m + float(res[0])),
+            support_surface=dataclasses.replace(sup_p, distance_m=sup_p.distance_m + float(res[1])),
+        )
+        drift = rng.uniform(-r.attitude_drift, r.attitude_drift, 2) / 30.0
+    t_start = float(rng.uniform(POLICY_TASK_START, POLICY_TASK_START + 4.6))
+    task = sample_task(rng, reg.geometry(), t_start, float(rng.uniform(*spec.task_time)))
+    return reg, sim, cal, drift, task
+
+
+_STUDENTS: dict[str, Any] = {}
+"""Per process: the last loaded bundle (directory -> `PolicyBundle`)."""
+
+
+def run_episode(spec: EpisodeSpec) -> EpisodeResult:
+    """Run one episode in lockstep (a pool task)."""
+    w0 = time.perf_counter()
+    reg, sim, cal, drift, task = episode_setup(spec)
+    teacher = BracingController(reg.reference, cal, BracingConfig())
+    bundle = _STUDENTS.get(spec.bundle)
+    if bundle is None:
+        _STUDENTS.clear()
+        bundle = _STUDENTS[spec.bundle] = load_bundle(spec.bundle)
+    student = DualPolicyController(bundle, DualPolicyConfig(
+        calibration=cal, support=SupportReference(joint_q=tuple(float(v) for v in reg.reference.q_support))))
+    ctrl = DaggerController(teacher, student, spec.beta, drift)
+    backend = SimBackend(sim)
+    truth = TruthSink(backend)
+    runner = Runner(backend, controller=ctrl, task=task, inline_sinks=[truth],
+                    config=RunnerConfig(finally_damping_s=0.05, controller_thread=False))
+    summary = runner.run(task.t_end + 0.5, handle_signals=False)
+    n = len(ctrl.obs)
+    obs = np.array(ctrl.obs, dtype=np.float32).reshape(n, -1)
+    labels = np.array(ctrl.labels, dtype=np.float32).reshape(n, -1)
+    f_obs = obs[:, 96] if n else np.zeros(0)
+    return EpisodeResult(
+        spec=spec,
+        obs=obs,
+        labels=labels,
+        phase=np.array(ctrl.phase, dtype=np.int8),
+        fell=bool(summary.fell),
+        final_mode=str(summary.final_mode),
+        task_kind=task.kind,
+        mean_force=float(f_obs.mean()) if n else 0.0,
+        gap=float(np.mean(ctrl.gap)) if ctrl.gap else 0.0,
+        wall_s=time.perf_counter() - w0,
+        sim_s=float(summary.duration_s),
+        faults=[str(f["reason"]) for f in summary.faults][:3],
+    )
