@@ -32,7 +32,6 @@ _SERIAL = (
     "tests/runtime/test_velocity_zenoh.py",
     "tests/corpus/test_console_scripts.py",  # each refusal within 5 s of wall time
     "tests/dashboard/test_live.py",  # a live Zenoh stream against wall-clock timeouts
-    "tests/eval/test_executors.py",  # a Ray head of its own (its client server failed to start at load 6)
 )
 
 
