@@ -20,6 +20,7 @@ framework metadata), a unitree_rl_lab run or export directory, or an SHS bundle 
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -327,7 +328,7 @@ def import_unitree_rl_lab(deploy: Path, onnx_file: Path, desc: RobotDescription)
     spec["networks"] = [
         {
             "name": "policy",
-            "file": str(Path(_relpath(onnx_file, deploy.parent))),
+            "file": os.path.relpath(onnx_file, deploy.parent),
             "observation": terms,
             "action": action,
             "normalizer": {"kind": "baked"},  # Isaac Lab's exporter puts any normaliser in the graph
@@ -337,12 +338,6 @@ def import_unitree_rl_lab(deploy: Path, onnx_file: Path, desc: RobotDescription)
     if held:
         imp.notes.append(f"not driven (held at the default pose): {', '.join(held)}")
     return imp
-
-
-def _relpath(target: Path, start: Path) -> str:
-    import os
-
-    return os.path.relpath(target, start)
 
 
 # ---------------------------------------------------------------------------------------
@@ -461,6 +456,7 @@ def spec_yaml(imp: Imported) -> str:
     ]
     head += [f"# FILL_IN {k}: {why}" for k, why in imp.missing]
     head += [f"# note: {n}" for n in imp.notes]
+
     class NoAliases(yaml.SafeDumper):  # specs are read without YAML aliases
         def ignore_aliases(self, data: Any) -> bool:
             return True

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -269,8 +268,8 @@ class LoadedSpec:
                         "term": s.spec.term,
                         "unit": type(s.term).unit,
                         "frame": type(s.term).frame,
-                        "scale": _compact(s.scale),
-                        "offset_value": _compact(s.offset_values),
+                        "scale": compact_values(s.scale),
+                        "offset_value": compact_values(s.offset_values),
                         "clip": list(s.clip) if s.clip else None,
                         "params": dict(s.spec.params),
                     }
@@ -281,7 +280,8 @@ class LoadedSpec:
         ]
 
 
-def _compact(v: FloatArray) -> float | list[float]:
+def compact_values(v: FloatArray) -> float | list[float]:
+    """One number when every element is the same, else the list (for reports)."""
     return float(v[0]) if v.size and np.all(v == v[0]) else [float(x) for x in v]
 
 
@@ -671,7 +671,3 @@ def embed_spec(model: onnx.ModelProto, spec: PolicySpec) -> None:
     entry = model.metadata_props.add()
     entry.key = METADATA_SPEC
     entry.value = json.dumps(spec_to_dict(spec), separators=(",", ":"))
-
-
-def finite(values: FloatArray) -> bool:
-    return bool(np.all(np.isfinite(values))) and not math.isnan(float(values.sum()))

@@ -29,7 +29,7 @@ from hal.schema import Range, arg_type
 from policies.bundle import PolicyBundle, is_bundle_dir, load_bundle, manifest_to_dict
 from policies.controller import LinearSpeed, YawRate
 from policies.observation import LAYOUT_NAME, OBS_SIZE, SHS143, format_layout, layout_table
-from policies.spec import LoadedSpec
+from policies.spec import LoadedSpec, compact_values
 from policies.wbkr import K_STAR_PARTS, K_T_PARTS
 
 
@@ -153,14 +153,10 @@ def describe_spec(spec: LoadedSpec) -> dict[str, Any]:
         d.update(sha256=net.onnx.sha256, opset=net.onnx.opset, input_shape=list(net.onnx.input_shape),
                  output_shape=list(net.onnx.output_shape), normalizer=net.spec.normalizer.kind,
                  history_order=net.spec.history_order,
-                 action_clip=None if net.action_clip is None else _compact_values(net.action_clip))
+                 action_clip=None if net.action_clip is None else compact_values(net.action_clip))
     return {"spec": str(spec.path), "name": s.name, "robot": s.robot, "control_hz": s.control_hz,
             "needs_task": spec.needs_task, "networks": nets, "joints": joints, "held": held,
             "provenance": s.provenance, "notes": list(spec.notes)}
-
-
-def _compact_values(v: Any) -> float | list[float]:
-    return float(v[0]) if len(v) and all(x == v[0] for x in v) else [float(x) for x in v]
 
 
 def format_spec(d: dict[str, Any]) -> str:
