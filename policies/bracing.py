@@ -286,6 +286,39 @@ class BracingConfig:
     controller would fail half its levels on noise alone; the margin shows up in e_f."""
     max_force: Annotated[float, Range(0.0, 500.0, lo_open=True)] = 120.0
     """Commands above this are clamped [N]."""
+    schedule: Literal["clock", "state"] = "clock"
+    """What advances the phases. "clock": the controller's own time (the `t_*` above). "state":
+    the measured state alone (the `state_*` below): every tick reads its phase and progress
+    from the posture along stand -> bow -> support configuration, the two hand gaps, the body's
+    motion and the command, and leads the measured state by a fixed step, so its output is a
+    function of what a policy observes. It is the teacher `shs-train` imitates: SHS-143 has
+    no clock, so labels from a clock contradict each other on the student's own states."""
+    state_lead: Annotated[float, Range(0.0, 1.0, lo_open=True)] = 0.04
+    """Body path target ahead of the measured posture, in fractions of a path segment."""
+    state_touch_lead: Gap = 0.01
+    """Supporting hand target this much nearer its surface than measured (TOUCH) [m]."""
+    state_press_lead: Gap = 0.01
+    """Working hand target this much nearer the task surface than measured (PRESS) [m]."""
+    state_reach_lead: Gap = 0.03
+    """Working hand target at most this far ahead of the measured hand (REACH) [m]."""
+    state_contact_gap: Gap = 0.005
+    """A hand this near its surface is in contact [m]."""
+    state_force_gap: Gap = 0.008
+    """The task force fades in as the working hand closes the last this of its gap [m]."""
+    state_commit: Annotated[float, Range(0.0, 1.0)] = 0.1
+    """Body this far (segment fractions) into the lean: braced even if the hand lifts a little."""
+    state_settled: Annotated[float, Range(0.0, 10.0, lo_open=True)] = 0.1
+    """Body joint speed (RMS) below which the braced robot has settled and takes commands [rad/s]."""
+    state_reach_tol: Gap = 0.01
+    """Working hand this near the commanded point (along the surface): REACH is done [m]."""
+    state_hold_force: Force = 3.0
+    """Working hand pushing at least this (and 30 % of the command; the force the last targets
+    imply) within `state_hold_gap`: still in TRACK, though the measured gap reads a few mm open
+    (a calibration residual, the feet slipping) [N]."""
+    state_hold_gap: Gap = 0.015
+    """Largest measured gap at which a pushing hand is in contact (either hand) [m]."""
+    state_touch_force: Force = 5.0
+    """Supporting hand pushing at least this within `state_hold_gap`: it touches (TOUCH is done) [N]."""
     ik_iterations: Annotated[int, Range(1, 100)] = 2
     ik_damping: Annotated[float, Range(0.0, 1.0)] = 1e-4
     ik_orientation_weight: Annotated[float, Range(0.0, 10.0)] = 0.15
@@ -296,6 +329,11 @@ class BracingConfig:
     def validate(self, source: str) -> None:
         """Raise `ConfigError` naming the key on a bad value (built in code: checks the declared ranges)."""
         check_declared(self, source)
+
+    @property
+    def ready_time(self) -> float:
+        """Time from reset until the first command is taken on the clock schedule [s]."""
+        return self.t_approach + self.t_touch + self.t_brace + self.t_ready
 
     def gains(self, desc: RobotDescription, working_side: Side) -> tuple[FloatArray, FloatArray]:
         """(kp, kd) per joint, motor order."""
@@ -604,6 +642,24 @@ class BracingDiagnostics:
     support_gap: float
 
 
+class _StatePlan(NamedTuple):
+    """One tick of the state schedule: the phase and its progress, read from the state."""
+
+    phase: Phase
+    progress: float
+    """The phase's blend target in [0, 1] (what ``smoothstep(tp / t_phase)`` is on the clock)."""
+    force_share: float = 0.0
+    """Share of the commanded force applied (fades in over the last `state_force_gap`)."""
+
+
+def _segment(q: FloatArray, a: FloatArray, b: FloatArray) -> tuple[float, float]:
+    """(position in [0, 1] of q's projection on the segment a -> b, squared distance to it)."""
+    ab = b - a
+    u = float(np.clip((q - a).dot(ab) / max(float(ab.dot(ab)), 1e-12), 0.0, 1.0))
+    d = q - a - u * ab
+    return u, float(d.dot(d))
+
+
 class BracingController:
     """The model-based SHS controller (see the module docstring)."""
 
@@ -747,6 +803,9 @@ class BracingController:
         self.q_start = np.array(q_start)
         self.yaw0 = 0.0
         self.force = 0.0
+        self.last_q: FloatArray | None = None
+        """The joint targets executed at the previous tick: this controller's own unless the
+        caller says otherwise (`executed`); the state schedule reads the force they imply."""
         self._p_cmd_prev: FloatArray | None = None
         self._p_goal: FloatArray | None = None
         self._reach_from: FloatArray | None = None
@@ -772,9 +831,25 @@ class BracingController:
 
     @property
     def ready_time(self) -> float:
-        """Controller time from reset until the first command is taken [s]."""
-        c = self.cfg
-        return c.t_approach + c.t_touch + c.t_brace + c.t_ready
+        """Controller time from reset until the first command is taken [s] (on the clock schedule)."""
+        return self.cfg.ready_time
+
+    def executed(self, q: FloatArray) -> None:
+        """Tell the controller the targets actually executed this tick (when they were not its own)."""
+        self.last_q = np.asarray(q, dtype=float)
+
+    def _implied_force(self, qp: FloatArray, q: FloatArray, arm: _Arm, normal: FloatArray) -> float:
+        """The hand's force on its surface that the last targets imply at the measured configuration
+        [N]: the PD torque ``kp (q*_{t-1} - q)`` less gravity, through the hand Jacobian, along the
+        surface normal (what a policy reads from a_{t-1}: whether this hand is pushing)."""
+        if self.last_q is None:
+            return 0.0
+        model, data = self.kin.model, self.ik_data
+        jac = pin.computeFrameJacobian(model, data, qp, arm.tip_id, _LWA)[:3, arm.vidx]
+        g = pin.computeGeneralizedGravity(model, data, qp)[arm.vidx]
+        tau_pd = self.kp[arm.idx] * (self.last_q[arm.idx] - q[arm.idx])
+        f_ext = np.linalg.lstsq(jac.T, g - tau_pd, rcond=1e-3)[0]
+        return float(f_ext.dot(normal))
 
     def _enter(self, phase: Phase) -> None:
         self.phase = phase
@@ -789,32 +864,6 @@ class BracingController:
             self._last_cmd_t = self.t
         w, s = self.arms[self.working_side], self.arms[self.support_side]
 
-        # ---- phase transitions
-        if self.phase is Phase.APPROACH and tp >= cfg.t_approach:
-            self._enter(Phase.TOUCH)
-        elif self.phase is Phase.TOUCH and tp >= cfg.t_touch:
-            self._enter(Phase.BRACE)
-        elif self.phase is Phase.BRACE and tp >= cfg.t_brace:
-            self._enter(Phase.READY)
-        elif self.phase is Phase.READY and tp >= cfg.t_ready and has_cmd:
-            self._enter(Phase.REACH)
-            self._reach_from = None
-        elif self.phase is Phase.REACH and tp >= cfg.t_reach:
-            self._enter(Phase.PRESS)
-        elif self.phase is Phase.PRESS and tp >= cfg.t_press:
-            self._enter(Phase.TRACK)
-        elif self.phase is Phase.TRACK and not has_cmd:
-            self._enter(Phase.RELEASE)
-        elif self.phase is Phase.RELEASE and self.force <= 0.0 and self.t - self._release_t0 >= cfg.t_release:
-            self._enter(Phase.READY)
-        elif (
-            self.phase is Phase.READY
-            and self._last_cmd_t > 0
-            and self.t - self._last_cmd_t > cfg.return_after + cfg.t_release
-        ):
-            self._enter(Phase.RETURN)
-        tp = self.t - self._phase_t0
-
         # ---- measured configuration in {H}
         q_meas = np.asarray(state.q)
         qp = state_in_H(self.kin, q_meas, np.asarray(state.imu_quat), self.yaw0)
@@ -826,6 +875,20 @@ class BracingController:
         gap_w = float(self._n_task.dot(p_w) + self._d_task - w.radius)
         gap_s = float(self._n_support.dot(p_s) + self._d_support - s.radius)
 
+
+        # ---- phase and progress: the controller's clock, or read from the state alone
+        plan: _StatePlan | None = None
+        if cfg.schedule == "clock":
+            self._advance_clock(has_cmd, tp)
+        else:
+            plan = self._plan_from_state(qp, q_meas, np.asarray(state.dq), p_w, gap_s, gap_w,
+                                         command if has_cmd else None)
+            if plan.phase is not self.phase:
+                self._enter(plan.phase)
+            for arm in (w, s):  # the IK starts from the measured arms: no memory of its own
+                arm.q_ik = q_meas[arm.idx].copy()
+        tp = self.t - self._phase_t0
+
         # ---- body posture and phase-dependent targets
         q_ref: FloatArray  # each phase below makes its own (the IK's arms are written into it)
         support_weight = 0.0
@@ -834,17 +897,17 @@ class BracingController:
         f_target = 0.0
         ph = self.phase
         if ph is Phase.APPROACH:
-            a = smoothstep(tp / cfg.t_approach)
+            a = smoothstep(tp / cfg.t_approach) if plan is None else plan.progress
             q_ref = self.q_start + a * (self.q_bow - self.q_start)
             for arm in (w, s):
                 arm.q_ik = q_ref[arm.idx].copy()
         elif ph is Phase.TOUCH:
             q_ref = self.q_bow.copy()
-            a = smoothstep(tp / cfg.t_touch)
+            a = smoothstep(tp / cfg.t_touch) if plan is None else plan.progress
             support_goal = (cfg.approach_gap + a * (-cfg.support_preload - cfg.approach_gap), False)
             w.q_ik = self.q_bow[w.idx].copy()
         elif ph is Phase.BRACE:
-            a = smoothstep(tp / cfg.t_brace)
+            a = smoothstep(tp / cfg.t_brace) if plan is None else plan.progress
             q_ref = self.q_bow + a * (self.q_ready - self.q_bow)
             support_goal = (-cfg.support_preload, True)
             support_weight = a
@@ -878,17 +941,22 @@ class BracingController:
                 f_target = min(max(f_cmd + cfg.force_margin, 0.0), cfg.max_force) if f_cmd > 0 else 0.0
             assert self._p_goal is not None
             if ph is Phase.REACH:
-                if self._reach_from is None:
-                    self._reach_from = p_w.copy()
-                a = smoothstep(tp / cfg.t_reach)
                 goal = self._tip_target_on("task", self._p_goal, cfg.approach_gap)
+                if plan is not None:  # from the measured hand, at most `state_reach_lead` ahead
+                    self._reach_from = p_w.copy()
+                    a = min(1.0, cfg.state_reach_lead / max(float(np.linalg.norm(goal - p_w)), 1e-9))
+                else:
+                    if self._reach_from is None:
+                        self._reach_from = p_w.copy()
+                    a = smoothstep(tp / cfg.t_reach)
                 p_t = self._reach_from + a * (goal - self._reach_from)
                 work_goal = (p_t, float("nan"), False)
                 f_target = 0.0
             elif ph is Phase.PRESS:
-                a = smoothstep(tp / cfg.t_press)
+                a = smoothstep(tp / cfg.t_press) if plan is None else plan.progress
                 work_goal = (self._p_goal, cfg.approach_gap + a * (-cfg.work_preload - cfg.approach_gap), False)
-                f_target = 0.0
+                if plan is None:
+                    f_target = 0.0
             elif ph is Phase.TRACK:
                 work_goal = (self._p_goal, -cfg.work_preload, True)
             else:  # RELEASE: unload first (hand held on the surface), then lift off
@@ -900,11 +968,14 @@ class BracingController:
                     a = smoothstep((self.t - self._release_t0) / cfg.t_release)
                     work_goal = (self._p_goal, a * cfg.approach_gap, False)
 
-        # ---- force command, rate limited
-        step = cfg.force_rate * self.dt
-        self.force += min(max(f_target - self.force, -step), step)
-        if ph not in (Phase.TRACK, Phase.RELEASE):
-            self.force = 0.0 if ph is not Phase.PRESS else min(self.force, 0.0)
+        # ---- force command: rate limited on the clock; faded in by the working gap on the state
+        if plan is None:
+            step = cfg.force_rate * self.dt
+            self.force += min(max(f_target - self.force, -step), step)
+            if ph not in (Phase.TRACK, Phase.RELEASE):
+                self.force = 0.0 if ph is not Phase.PRESS else min(self.force, 0.0)
+        else:
+            self.force = f_target * plan.force_share
 
         # ---- arm IK at the measured body (both arms in one stacked solve)
         goals: list[IkGoal | None] = [None, None]  # support, working
@@ -972,6 +1043,7 @@ class BracingController:
         )
         q_star = q_ref + st.tau / self.kp
         q_star.setflags(write=False)  # handed over: `JointTargets` may take it without a copy
+        self.last_q = q_star
         self.diag = BracingDiagnostics(
             phase=self.phase.value,
             force_cmd=self.force,
@@ -981,6 +1053,84 @@ class BracingController:
             support_gap=gap_s,
         )
         return JointTargets(q=q_star, kp=self.kp, kd=self.kd, tau_ff=self._no_tau_ff)
+
+    def _plan_from_state(  # noqa: PLR0917 - the measured quantities step() has at hand
+        self, qp: FloatArray, q: FloatArray, dq: FloatArray, p_w: FloatArray, gap_s: float, gap_w: float,
+        command: TaskCommand | None,
+    ) -> _StatePlan:
+        """The state schedule (`BracingConfig.schedule`): phase and progress from the state alone."""
+        cfg = self.cfg
+        b = self.body_idx
+        qb = q[b]
+        u1, d1 = _segment(qb, self.q_start[b], self.q_bow[b])
+        u2, d2 = _segment(qb, self.q_bow[b], self.q_ready[b])
+        leaning = u2 > 0.0 and d2 <= d1
+        lead = cfg.state_lead
+        # the working hand already at the task: whatever the body does, keep working
+        engaged = command is not None and gap_w < 0.5 * cfg.approach_gap
+        # touching: near and pushing, though the told d_hat may be off by a few mm
+        touching = gap_s <= cfg.state_contact_gap or (
+            gap_s <= cfg.state_hold_gap
+            and self._implied_force(qp, q, self.arms[self.support_side], self._n_support) >= cfg.state_touch_force
+        )
+        braced = touching or (leaning and u2 >= cfg.state_commit)
+        if not braced and not engaged:
+            if not leaning and u1 < 1.0 - lead:
+                return _StatePlan(Phase.APPROACH, min(u1 + lead, 1.0))
+            span = cfg.approach_gap + cfg.support_preload
+            return _StatePlan(Phase.TOUCH, min(max((cfg.approach_gap - gap_s + cfg.state_touch_lead) / span, 0.0), 1.0))
+        settled = float(np.sqrt(np.mean(dq[b] ** 2))) < cfg.state_settled
+        # a body that has settled short of the support configuration (held by its own statics):
+        # the full target, as the clock's BRACE ends on
+        if not engaged and u2 < 1.0 - lead and not (settled and u2 >= 0.7):
+            return _StatePlan(Phase.BRACE, min(u2 + lead, 1.0))  # touching: along bow -> support
+        if command is None or not (settled or engaged):
+            return _StatePlan(Phase.READY, 1.0)
+        assert command.p_hand_H is not None
+        n = self._n_task
+        d = np.asarray(command.p_hand_H, dtype=float) - p_w
+        d_tan = float(np.linalg.norm(d - d.dot(n) * n))
+        if gap_w <= cfg.state_contact_gap or (
+            gap_w <= cfg.state_hold_gap
+            and self._implied_force(qp, q, self.arms[self.working_side], self._n_task)
+            >= max(cfg.state_hold_force, 0.3 * float(command.force))
+        ):
+            return _StatePlan(Phase.TRACK, 1.0, 1.0)
+        # not yet pushing: the force fades in over the last `state_force_gap` before contact
+        fade = cfg.state_force_gap - cfg.state_contact_gap
+        share = min(max((cfg.state_force_gap - gap_w) / fade, 0.0), 1.0) if fade > 0 else 0.0
+        if d_tan > cfg.state_reach_tol and gap_w > 0.5 * cfg.approach_gap:
+            return _StatePlan(Phase.REACH, 0.0)
+        span = cfg.approach_gap + cfg.work_preload
+        return _StatePlan(Phase.PRESS, min(max((cfg.approach_gap - gap_w + cfg.state_press_lead) / span, 0.0), 1.0),
+                          share)
+
+    def _advance_clock(self, has_cmd: bool, tp: float) -> None:
+        """The clock schedule's phase transitions (times from `BracingConfig`)."""
+        cfg = self.cfg
+        if self.phase is Phase.APPROACH and tp >= cfg.t_approach:
+            self._enter(Phase.TOUCH)
+        elif self.phase is Phase.TOUCH and tp >= cfg.t_touch:
+            self._enter(Phase.BRACE)
+        elif self.phase is Phase.BRACE and tp >= cfg.t_brace:
+            self._enter(Phase.READY)
+        elif self.phase is Phase.READY and tp >= cfg.t_ready and has_cmd:
+            self._enter(Phase.REACH)
+            self._reach_from = None
+        elif self.phase is Phase.REACH and tp >= cfg.t_reach:
+            self._enter(Phase.PRESS)
+        elif self.phase is Phase.PRESS and tp >= cfg.t_press:
+            self._enter(Phase.TRACK)
+        elif self.phase is Phase.TRACK and not has_cmd:
+            self._enter(Phase.RELEASE)
+        elif self.phase is Phase.RELEASE and self.force <= 0.0 and self.t - self._release_t0 >= cfg.t_release:
+            self._enter(Phase.READY)
+        elif (
+            self.phase is Phase.READY
+            and self._last_cmd_t > 0
+            and self.t - self._last_cmd_t > cfg.return_after + cfg.t_release
+        ):
+            self._enter(Phase.RETURN)
 
     def _blend_arm(self, arm: _Arm, q_goal: FloatArray, rate: float) -> FloatArray:
         """First-order move of an arm's IK posture towards `q_goal` (rate per tick, 0..1)."""

@@ -292,6 +292,16 @@ class PolicyBundle:
 # ---------------------------------------------------------------------------------------
 # loading
 # ---------------------------------------------------------------------------------------
+SHIPPED_BUNDLE = Path(__file__).resolve().parent / "data" / "shs_t1_dual"
+"""The trained SHS dual policy that ships with the runtime (`shs-train` writes it; docs/training.md):
+what `--controller policy` runs when no policy is named."""
+
+
+def shipped_bundle() -> Path | None:
+    """`SHIPPED_BUNDLE` if it is installed (a bundle directory), else None."""
+    return SHIPPED_BUNDLE if is_bundle_dir(SHIPPED_BUNDLE) else None
+
+
 def is_bundle_dir(path: str | Path) -> bool:
     """A directory laid out as an SHS bundle: a manifest, or a `body.onnx` carrying the contract."""
     p = Path(path)

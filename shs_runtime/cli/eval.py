@@ -142,12 +142,15 @@ class EvalConfig:
                 found=self.address,
             )
         if self.controller == "policy":
+            from policies.bundle import SHIPPED_BUNDLE, shipped_bundle
+
             require(
-                self.bundle is not None,
-                "--controller policy needs a bundle",
+                self.bundle is not None or shipped_bundle() is not None,
+                "--controller policy needs a bundle (the shipped one is not installed)",
                 source=source,
                 key="bundle",
                 expected="a policy bundle directory",
+                found=str(SHIPPED_BUNDLE),
             )
 
 
@@ -155,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shs-eval", description="Run the paper's experiments in the lockstep sim.")
     p.add_argument("experiment", choices=("exp1", "exp2", "transfer", "report"))
     p.add_argument("--controller", choices=CONTROLLERS, default="bracing")
-    p.add_argument("--bundle", help="policy bundle directory (--controller policy)")
+    p.add_argument("--bundle", help="policy bundle directory (--controller policy; default: the shipped one)")
     p.add_argument("--out", type=Path, default=Path("shs_eval_results"), help="output directory")
     p.add_argument("--trials", type=int, default=3, help="trials per condition (default 3)")
     p.add_argument("--jobs", type=int, default=2, help="parallel sim processes (default 2; --executor local)")
@@ -234,15 +237,18 @@ def run(cfg: EvalConfig, progress: bool = True) -> Path:
         return write_report(out, load_wall_times(out / "wall_times.json"), **_baseline(cfg))
     walls_path = out / "wall_times.json"
     walls = load_wall_times(walls_path)  # refused before the runs, not after them
-    if cfg.controller == "policy" and cfg.bundle is not None:
-        from policies.bundle import load_bundle
+    bundle = cfg.bundle
+    if cfg.controller == "policy":
+        from policies.bundle import SHIPPED_BUNDLE, load_bundle
 
-        load_bundle(cfg.bundle)  # a bad bundle is refused here, not in every trial
+        bundle = bundle or str(SHIPPED_BUNDLE)  # the shipped one (validated as installed)
+        load_bundle(bundle)  # a bad bundle is refused here, not in every trial
     kw: dict[str, object] = {}
     if cfg.quick:
         kw = {"positions": ("C",)} if cfg.experiment == "exp1" else {"forces": (25.0,)}
     # A Ray worker's working directory is not ours: it is told the bundle's absolute path.
-    bundle = str(Path(cfg.bundle).resolve()) if cfg.bundle is not None and cfg.executor == "ray" else cfg.bundle
+    if bundle is not None and cfg.executor == "ray":
+        bundle = str(Path(bundle).resolve())
     specs = exp_specs(
         cfg.experiment, cfg.controller, trials=cfg.trials, bundle=bundle, calibrate=cfg.calibrate,
         task_friction=cfg.task_friction, **kw  # type: ignore[arg-type]

@@ -235,6 +235,7 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
     from hal.sim.backend import SimBackend, SimConfig
     from hal.sim.scene import SceneConfig
     from policies.task import SceneSurfaces, policy_for_scene
+    from shs_runtime.eval.experiments import stance_foot
     from shs_runtime.eval.truth import TruthSink
     from shs_runtime.runner import Runner, RunnerConfig
 
@@ -244,7 +245,10 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
         return _run_spec_check(cfg)
     bundle = load_bundle(cfg.bundle)
     runner_cfg = RunnerConfig()
-    sim_cfg = SimConfig(scene=SceneConfig(working_side=bundle.working_side), seed=cfg.seed)
+    # Placed where its task puts it: the feet of the support configuration it braces from (the
+    # scene's start would leave a trained policy out of reach of its panels, falling at once).
+    sim_cfg = SimConfig(scene=SceneConfig(working_side=bundle.working_side), seed=cfg.seed,
+                        initial_base_xy=stance_foot("policy", "T1"))
     sc = sim_cfg.scene
     surfaces = SceneSurfaces.from_scene(sc, start_xy=sim_cfg.initial_base_xy, start_yaw=sim_cfg.initial_yaw,
                                         who="shs-policy check")

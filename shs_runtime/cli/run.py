@@ -330,11 +330,17 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     if args.calibration is not None:
         cfg = replace(cfg, calibration=str(args.calibration))
     if cfg.controller == "policy" and not cfg.bundle and not cfg.policy:
-        from_file = args.controller is None and args.config is not None
-        raise ConfigError("--controller policy needs --policy PATH (or --bundle DIR)",
-                          source=str(args.config) if from_file else "argument",
-                          key="policy" if from_file else "--policy",
-                          expected="a policy: a bundle directory, a spec YAML, an ONNX file or a framework export")
+        from policies.bundle import SHIPPED_BUNDLE, shipped_bundle
+
+        if shipped_bundle() is None:
+            from_file = args.controller is None and args.config is not None
+            raise ConfigError("--controller policy needs --policy PATH (or --bundle DIR): the shipped bundle is "
+                              "not installed", source=str(args.config) if from_file else "argument",
+                              key="policy" if from_file else "--policy",
+                              expected="a policy: a bundle directory, a spec YAML, an ONNX file or a framework export",
+                              found=str(SHIPPED_BUNDLE))
+        if cfg.backend not in ("sim", "replay"):
+            cfg = replace(cfg, bundle=str(SHIPPED_BUNDLE))  # on the robot: its static task on the calibration
     if args.duration is not None:
         cfg = replace(cfg, duration=args.duration)
     if args.force is not None:
@@ -636,6 +642,16 @@ def load_checked_calibration(cfg: RunConfig, *, now: dt.datetime | None = None) 
         raise ConfigError("the calibration was made for the other working side", source=path, key="working_side",
                           expected=side, found=cal.working_side)
     return CalibrationUse(cal, "file", file=path, warnings=warnings, used=cfg.controller != "hold")
+
+
+def main_job_controller(cfg: RunConfig) -> str | None:
+    """The controller of the sim's main job (the braced figure-eight at 25 N on T1): bracing, or
+    policy when no policy is named (the shipped bundle); None: this run is not the main job."""
+    if cfg.controller == "bracing":
+        return "bracing"
+    if cfg.controller == "policy" and not cfg.bundle and not cfg.policy and cfg.backend == "sim":
+        return "policy"
+    return None
 
 
 def measure_main_job(job: MainJob, cfg: RunConfig, *, quiet: bool) -> CalibrationUse:
@@ -1061,13 +1077,16 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"shs-run: warning: {warning}", flush=True)
             if not use.used:
                 print(f"shs-run: the {cfg.controller} reads no surfaces: {use.source} is only checked", flush=True)
-        if cfg.controller == "bracing":
+        if main_job_controller(cfg) is not None:
             from shs_runtime.eval.experiments import MainJob
 
+            name = main_job_controller(cfg)
+            assert name is not None
             keep = args.duration or plan is not None  # a replay lasts as long as its recording
             if use is None and plan is None:
-                use = measure_main_job(MainJob(), cfg, quiet=args.quiet)
-            job = MainJob(calibration=use.calibration if use is not None else None)  # replay of an older run: nominal
+                use = measure_main_job(MainJob(controller_name=name), cfg, quiet=args.quiet)
+            # a replay of an older run without its calibration: the nominal geometry
+            job = MainJob(calibration=use.calibration if use is not None else None, controller_name=name)
             cfg = replace(cfg, sim=job.sim_config(cfg.sim), duration=cfg.duration if keep else job.duration)
             controller: Controller | None = job.controller
             task: TaskFn | None = job.task

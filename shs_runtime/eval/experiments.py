@@ -350,6 +350,11 @@ def _vec3(v: FloatArray) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
+POLICY_READY_S = BracingConfig().ready_time
+"""Time a policy trial gives the policy before the first command [s]: the bracing controller's,
+so a policy and its teacher are measured on the same task timeline."""
+
+
 def make_controller(
     name: str,
     region_name: str,
@@ -374,23 +379,27 @@ def make_controller(
         return mod, MODULAR_FOOT_MIDPOINT, mod.ready_time
     if name == "policy":
         from hal.errors import ConfigError
-        from policies.bundle import load_bundle
+        from policies.bundle import SHIPPED_BUNDLE, load_bundle, shipped_bundle
         from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
 
         if bundle is None:
-            raise ConfigError(
-                "--controller policy needs a bundle",
-                source="argument",
-                key="--bundle",
-                expected="a policy bundle directory",
-            )
+            shipped = shipped_bundle()
+            if shipped is None:
+                raise ConfigError(
+                    "--controller policy needs a bundle (the shipped one is not installed)",
+                    source="argument",
+                    key="--bundle",
+                    expected="a policy bundle directory",
+                    found=str(SHIPPED_BUNDLE),
+                )
+            bundle = str(shipped)
         ref = support_reference(reg, "shs")
         cal = calibration or surface_calibration(reg, ref.foot_midpoint_world)
         pcfg = DualPolicyConfig(
             calibration=cal,
             support=SupportReference(joint_q=tuple(float(v) for v in ref.q_support)),
         )
-        return DualPolicyController(load_bundle(bundle), pcfg), ref.foot_midpoint_world, 2.0
+        return DualPolicyController(load_bundle(bundle), pcfg), ref.foot_midpoint_world, POLICY_READY_S
     raise UnknownNameError("controller", name, CONTROLLERS)
 
 
@@ -716,7 +725,8 @@ def run_many(
 # ---------------------------------------------------------------------------------------
 @dataclass
 class MainJob:
-    """`shs-run --backend sim` with no arguments: bracing on T1, figure-eight at 25 N.
+    """`shs-run --backend sim` with no arguments: bracing on T1, figure-eight at 25 N (and
+    `--controller policy` with no policy named: the shipped bundle on the same task).
 
     `calibration`: the surfaces in {H} of the bracing stance on `region` (e.g. measured by
     `shs_runtime.calibrate.sim_calibration` with `probe_config("bracing", region)` on the run's
@@ -727,6 +737,9 @@ class MainJob:
     region: str = "T1"
     cycles: int = 4
     calibration: SurfaceCalibration | None = None
+    controller_name: str = "bracing"
+    """bracing, or policy (an SHS bundle on the same task: `bundle`, default the shipped one)."""
+    bundle: str | None = None
     spec: TrialSpec = field(init=False)
     controller: Controller = field(init=False)
     task: FigureEight = field(init=False)
@@ -735,14 +748,16 @@ class MainJob:
     def __post_init__(self) -> None:
         self.spec = TrialSpec(
             experiment="main",
-            controller="bracing",
+            controller=self.controller_name,
             region=self.region,
             force=self.force,
             randomise=False,
             cycles=self.cycles,
             calibrate=self.calibration is not None,
+            bundle=self.bundle,
         )
-        self.controller, self.foot, ready = make_controller("bracing", self.region, calibration=self.calibration)
+        self.controller, self.foot, ready = make_controller(self.controller_name, self.region, self.bundle,
+                                                            calibration=self.calibration)
         task = build_task(self.spec, self.foot, ready)
         assert isinstance(task, FigureEight)
         self.task = task

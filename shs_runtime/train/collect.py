@@ -4,9 +4,11 @@ An episode is one lockstep sim run through the real `Runner` (ramp, hold, then A
 `DaggerController`, which on every control tick:
 
 1. passes the reported state (plus the episode's base-attitude drift on the IMU) to the
-   teacher (`BracingController`, stateful: its phases advance with its own clock, so it runs on
-   every tick of the episode, in shadow while the student drives) and takes its targets q*_T;
-   its label is the action that maps to them exactly, ``a_T = (q*_T - q0) / scale`` per joint;
+   teacher (`BracingController` on the state schedule: its phase and progress are read from the
+   state, the command and the previous executed targets, i.e. from what o_t holds, so a label
+   never contradicts the state it labels; it runs in shadow while the student drives) and takes
+   its targets q*_T; its label is the action that maps to them exactly,
+   ``a_T = (q*_T - q0) / scale`` per joint;
 2. runs the student, a `DualPolicyController` on the current bundle: the SHS-143 observation
    is built by the runtime's own code, with a_{t-1} set to the action that was executed at the
    previous tick (the teacher's, the student's or their blend), and normalised and run by ONNX
@@ -16,7 +18,7 @@ An episode is one lockstep sim run through the real `Runner` (ramp, hold, then A
 
 Everything an episode varies is drawn from its seed (`EpisodeSpec`): the region (T1 or a
 generated one with its TRSO solution), the task (figure-eights of varying period, size,
-direction and force, or point targets with force steps, forces 0-60 N, starting 5.2-9.8 s
+direction and force, or point targets with force steps, forces 0-60 N, starting 5.4-11.1 s
 into the run so commands also arrive before the teacher is braced), and the domain
 randomisation (`Randomisation`). The teacher and the student see only what the robot reports.
 """
@@ -39,7 +41,7 @@ from policies.bracing import BracingConfig, BracingController, Phase
 from policies.bundle import load_bundle
 from policies.controller import ControllerContext, TaskCommand
 from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
-from shs_runtime.eval.experiments import FRICTION_RANGE, RUNNER_PREP
+from shs_runtime.eval.experiments import FRICTION_RANGE, POLICY_READY_S, RUNNER_PREP
 from shs_runtime.eval.truth import TruthSink
 from shs_runtime.runner import Runner, RunnerConfig
 from shs_runtime.tasks import RegionGeometry
@@ -50,9 +52,12 @@ CONTROL_DT = 0.02
 """Control period [s] (50 Hz)."""
 PHASES = tuple(p.value for p in Phase)
 """Teacher phase names; an episode records each tick's phase as its index here."""
-POLICY_TASK_START = RUNNER_PREP + 2.0 + 0.2
+POLICY_TASK_START = RUNNER_PREP + POLICY_READY_S + 0.2
 """Runner time of the first command in the experiments' policy trials [s]
-(`shs_runtime.eval.experiments.make_controller` gives the policy 2 s before commands)."""
+(`shs_runtime.eval.experiments.make_controller` gives the policy the teacher's time)."""
+TEACHER_CONFIG = BracingConfig(schedule="state")
+"""The teacher: the bracing controller on the state schedule, so every label is a function of
+what the student observes (SHS-143 has no clock; docs/training.md)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -251,6 +256,7 @@ class DaggerController:
             if self.beta < 1.0:
                 q[i] = q0 + sc * a
         self.gap.append(gap / 29.0)
+        self.teacher.executed(q)  # its state schedule reads the force these targets imply
         return JointTargets(q=q, kp=self.student.kp, kd=self.student.kd)
 
 
@@ -323,7 +329,7 @@ def episode_setup(spec: EpisodeSpec) -> tuple[TrainingRegion, SimConfig, Surface
             support_surface=dataclasses.replace(sup_p, distance_m=sup_p.distance_m + float(res[1])),
         )
         drift = rng.uniform(-r.attitude_drift, r.attitude_drift, 2) / 30.0
-    t_start = float(rng.uniform(POLICY_TASK_START, POLICY_TASK_START + 4.6))
+    t_start = float(rng.uniform(POLICY_TASK_START - 4.2, POLICY_TASK_START + 1.5))
     task = sample_task(rng, reg.geometry(), t_start, float(rng.uniform(*spec.task_time)))
     return reg, sim, cal, drift, task
 
@@ -336,7 +342,7 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
     """Run one episode in lockstep (a pool task)."""
     w0 = time.perf_counter()
     reg, sim, cal, drift, task = episode_setup(spec)
-    teacher = BracingController(reg.reference, cal, BracingConfig())
+    teacher = BracingController(reg.reference, cal, TEACHER_CONFIG)
     bundle = _STUDENTS.get(spec.bundle)
     if bundle is None:
         _STUDENTS.clear()

@@ -59,10 +59,10 @@ class TrainConfig:
     jobs: int = 2
     """Parallel sim processes."""
     seed: int = 0
-    rounds: int = 7
+    rounds: int = 9
     episodes: tuple[int, ...] = (140, 80)
     """Episodes of round 0, then of every later round (the last value repeats)."""
-    betas: tuple[float, ...] = (1.0, 0.5, 0.0)
+    betas: tuple[float, ...] = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05, 0.0)
     """Teacher share of the executed action per round (the last value repeats)."""
     regions: int = 16
     """Generated task regions (T1 moved and resized), solved by TRSO; 0: T1 only."""
@@ -202,9 +202,21 @@ def score(rows: list[dict[str, Any]]) -> float:
     return s / len(rows)
 
 
+FALL_DROP_S = 0.5
+"""The last this of an episode that fell is dropped [s]: the robot is past saving, and the
+teacher's labels there (phases flipping tick by tick on a tipping body) are noise to the fit."""
+
+
+def _before_fall(x: EpisodeResult) -> EpisodeResult:
+    if not x.fell:
+        return x
+    n = max(0, len(x.obs) - round(FALL_DROP_S / 0.02))
+    return dataclasses.replace(x, obs=x.obs[:n], labels=x.labels[:n], phase=x.phase[:n])
+
+
 def _save_round(path: Path, results: list[EpisodeResult], r: int) -> tuple[NDArray[np.float32], NDArray[np.float32],
                                                                              NDArray[np.int64]]:
-    keep = [x for x in results if not (x.spec.beta >= 1.0 and x.fell) and len(x.obs)]
+    keep = [y for y in (_before_fall(x) for x in results if not (x.spec.beta >= 1.0 and x.fell)) if len(y.obs)]
     obs = np.concatenate([x.obs for x in keep]) if keep else np.zeros((0, 143), np.float32)
     lab = np.concatenate([x.labels for x in keep]) if keep else np.zeros((0, 29), np.float32)
     ep = np.concatenate([np.full(len(x.obs), r * 100_000 + x.spec.index, np.int64) for x in keep]) if keep \

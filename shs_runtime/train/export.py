@@ -61,7 +61,10 @@ def sha256_file(path: Path) -> str:
 
 def teacher_provenance(cfg: BracingConfig | None = None) -> dict[str, Any]:
     """The teacher as provenance: its class and every setting."""
-    cfg = cfg or BracingConfig()
+    if cfg is None:
+        from shs_runtime.train.collect import TEACHER_CONFIG
+
+        cfg = TEACHER_CONFIG
     return {"controller": "policies.bracing.BracingController", "config": to_dict(cfg)}
 
 

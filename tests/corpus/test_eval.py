@@ -96,7 +96,6 @@ ARG_CASES: list[tuple[str, list[str], str]] = [
     ("trials-1e6", ["exp1", "--trials", "1000000"], "--trials"),
     ("jobs-zero", ["exp1", "--quick", "--trials", "1", "--jobs", "0"], "--jobs"),
     ("jobs-1000", ["exp1", "--quick", "--trials", "1", "--jobs", "1000"], "--jobs"),
-    ("policy-without-bundle", ["exp2", "--quick", "--trials", "1", "--controller", "policy"], "bundle"),
     ("trials-not-a-number", ["exp1", "--trials", "many"], "--trials"),
     ("experiment-unknown", ["exp9"], "experiment"),
 ]
@@ -106,6 +105,16 @@ ARG_CASES: list[tuple[str, list[str], str]] = [
 def test_eval_bad_argument(corpus, argv, key):
     out = corpus.tmp / "results"
     corpus.refuse(eval_cli.main, [*argv, "--out", out, "--no-progress"], file=None, key=key, outs=(out,))
+
+
+def test_eval_policy_without_a_bundle_needs_the_shipped_one(corpus, monkeypatch):
+    """No --bundle runs the shipped bundle; without it installed, the refusal names the key."""
+    import policies.bundle
+
+    monkeypatch.setattr(policies.bundle, "SHIPPED_BUNDLE", corpus.tmp / "not_installed")
+    out = corpus.tmp / "results"
+    argv = ["exp2", "--quick", "--trials", "1", "--controller", "policy", "--out", out, "--no-progress"]
+    corpus.refuse(eval_cli.main, argv, file=None, key="bundle", outs=(out,))
 
 
 def test_eval_policy_bundle_missing(corpus):
