@@ -320,6 +320,8 @@ class BracingConfig:
     state_touch_force: Force = 5.0
     """Supporting hand pushing at least this within `state_hold_gap`: it touches (TOUCH is done) [N]."""
     ik_iterations: Annotated[int, Range(1, 100)] = 2
+    state_ik_iterations: Annotated[int, Range(1, 100)] = 8
+    """IK iterations per tick on the state schedule (from the support configuration's arms)."""
     ik_damping: Annotated[float, Range(0.0, 1.0)] = 1e-4
     ik_orientation_weight: Annotated[float, Range(0.0, 10.0)] = 0.15
     """IK weight of the hand-axis alignment [m/rad]."""
@@ -885,8 +887,13 @@ class BracingController:
                                          command if has_cmd else None)
             if plan.phase is not self.phase:
                 self._enter(plan.phase)
-            for arm in (w, s):  # the IK starts from the measured arms: no memory of its own
-                arm.q_ik = q_meas[arm.idx].copy()
+            # The IK starts from the support configuration's arms and runs to convergence: its
+            # answer is then a function of the target alone. (Started from the measured arms it
+            # would keep whatever null-space drift the arm has, and a student's drift would go
+            # uncorrected; READY's blend starts from the measured arm: it converges on its own.)
+            for arm in (w, s):
+                arm.q_ik = self.q_final[arm.idx].copy()
+            w_measured = q_meas[w.idx].copy()
         tp = self.t - self._phase_t0
 
         # ---- body posture and phase-dependent targets
@@ -916,6 +923,8 @@ class BracingController:
             q_ref = self.q_ready.copy()
             support_goal = (-cfg.support_preload, True)
             support_weight = 1.0
+            if plan is not None:
+                w.q_ik = w_measured
             w.q_ik = self._blend_arm(w, self.q_ready[w.idx], 0.2)
         elif ph is Phase.RETURN:
             a = smoothstep(tp / cfg.t_return)
@@ -1000,7 +1009,7 @@ class BracingController:
         q_s, q_w = self._ik.solve(
             qp,
             goals,
-            iters=cfg.ik_iterations,
+            iters=cfg.ik_iterations if plan is None else cfg.state_ik_iterations,
             damping=cfg.ik_damping,
             orientation_weight=cfg.ik_orientation_weight,
             posture_weight=cfg.ik_posture_weight,

@@ -646,12 +646,21 @@ def load_checked_calibration(cfg: RunConfig, *, now: dt.datetime | None = None) 
 
 def main_job_controller(cfg: RunConfig) -> str | None:
     """The controller of the sim's main job (the braced figure-eight at 25 N on T1): bracing, or
-    policy when no policy is named (the shipped bundle); None: this run is not the main job."""
+    policy when no policy is named (the shipped bundle) or the bundle takes over once braced (it
+    needs the job's stance and approach); None: this run is not the main job."""
     if cfg.controller == "bracing":
         return "bracing"
-    if cfg.controller == "policy" and not cfg.bundle and not cfg.policy and cfg.backend == "sim":
-        return "policy"
-    return None
+    if cfg.controller != "policy" or cfg.policy or cfg.backend != "sim":
+        return None
+    return "policy" if not cfg.bundle or bundle_takes_over_braced(cfg.bundle) else None
+
+
+def bundle_takes_over_braced(path: str) -> bool:
+    """Whether the bundle at `path` was trained to take over once braced (`policies.braced_policy`)."""
+    from policies.braced_policy import takes_over_braced
+    from policies.bundle import is_bundle_dir, load_bundle
+
+    return is_bundle_dir(path) and takes_over_braced(load_bundle(path).manifest.provenance)
 
 
 def measure_main_job(job: MainJob, cfg: RunConfig, *, quiet: bool) -> CalibrationUse:
@@ -730,6 +739,12 @@ def make_controller(
         return None, None, calibration
     if cfg.bundle is None:
         return spec_controller(cfg), velocity_task(cfg), calibration
+    if bundle_takes_over_braced(cfg.bundle):  # in the sim it is the main job (main_job_controller)
+        raise ConfigError(
+            "this bundle takes over once the bracing controller has braced the robot; that approach "
+            f"runs in the sim's main job only, not on backend {cfg.backend} yet",
+            source=cfg.bundle, key="provenance.takes_over", expected="a bundle that starts from the hold",
+            found="braced")
     if calibration is None and cfg.backend != "sim":
         raise ConfigError(
             "the policy task needs the task and support surface geometry from a calibration file; "
@@ -1084,9 +1099,11 @@ def main(argv: list[str] | None = None) -> int:
             assert name is not None
             keep = args.duration or plan is not None  # a replay lasts as long as its recording
             if use is None and plan is None:
-                use = measure_main_job(MainJob(controller_name=name), cfg, quiet=args.quiet)
+                use = measure_main_job(MainJob(controller_name=name, bundle=cfg.bundle if name == "policy" else None),
+                                       cfg, quiet=args.quiet)
             # a replay of an older run without its calibration: the nominal geometry
-            job = MainJob(calibration=use.calibration if use is not None else None, controller_name=name)
+            job = MainJob(calibration=use.calibration if use is not None else None, controller_name=name,
+                          bundle=cfg.bundle if name == "policy" else None)
             cfg = replace(cfg, sim=job.sim_config(cfg.sim), duration=cfg.duration if keep else job.duration)
             controller: Controller | None = job.controller
             task: TaskFn | None = job.task

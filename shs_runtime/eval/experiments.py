@@ -379,6 +379,7 @@ def make_controller(
         return mod, MODULAR_FOOT_MIDPOINT, mod.ready_time
     if name == "policy":
         from hal.errors import ConfigError
+        from policies.braced_policy import APPROACH_CONFIG, BracedPolicyController, takes_over_braced
         from policies.bundle import SHIPPED_BUNDLE, load_bundle, shipped_bundle
         from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
 
@@ -399,7 +400,12 @@ def make_controller(
             calibration=cal,
             support=SupportReference(joint_q=tuple(float(v) for v in ref.q_support)),
         )
-        return DualPolicyController(load_bundle(bundle), pcfg), ref.foot_midpoint_world, POLICY_READY_S
+        loaded = load_bundle(bundle)
+        policy = DualPolicyController(loaded, pcfg)
+        if takes_over_braced(loaded.manifest.provenance):  # trained to take over once braced
+            approach = BracingController(ref, cal, APPROACH_CONFIG)
+            return BracedPolicyController(approach, policy), ref.foot_midpoint_world, POLICY_READY_S
+        return policy, ref.foot_midpoint_world, POLICY_READY_S
     raise UnknownNameError("controller", name, CONTROLLERS)
 
 

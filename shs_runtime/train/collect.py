@@ -37,10 +37,12 @@ from numpy.typing import NDArray
 from calibration.surfaces import SurfaceCalibration
 from hal.sim.backend import NoiseConfig, SimBackend, SimConfig
 from hal.types import JointTargets, RobotState
-from policies.bracing import BracingConfig, BracingController, Phase
+from policies.braced_policy import APPROACH_CONFIG, BRACED_PHASES, set_last_action
+from policies.bracing import BracingController, Phase
 from policies.bundle import load_bundle
 from policies.controller import ControllerContext, TaskCommand
 from policies.dual_policy import DualPolicyConfig, DualPolicyController, SupportReference
+from policies.observation import OBS_SIZE
 from shs_runtime.eval.experiments import FRICTION_RANGE, POLICY_READY_S, RUNNER_PREP
 from shs_runtime.eval.truth import TruthSink
 from shs_runtime.runner import Runner, RunnerConfig
@@ -48,6 +50,8 @@ from shs_runtime.tasks import RegionGeometry
 from shs_runtime.train.regions import RegionSource, TrainingRegion, load_training_region
 
 FloatArray = NDArray[np.float64]
+ACTION_SIZE = 29
+"""Labels per tick: the working arm's 7 joints, then the body's 22."""
 CONTROL_DT = 0.02
 """Control period [s] (50 Hz)."""
 PHASES = tuple(p.value for p in Phase)
@@ -55,7 +59,7 @@ PHASES = tuple(p.value for p in Phase)
 POLICY_TASK_START = RUNNER_PREP + POLICY_READY_S + 0.2
 """Runner time of the first command in the experiments' policy trials [s]
 (`shs_runtime.eval.experiments.make_controller` gives the policy the teacher's time)."""
-TEACHER_CONFIG = BracingConfig(schedule="state")
+TEACHER_CONFIG = APPROACH_CONFIG
 """The teacher: the bracing controller on the state schedule, so every label is a function of
 what the student observes (SHS-143 has no clock; docs/training.md)."""
 
@@ -97,6 +101,9 @@ class EpisodeSpec:
     """Duration of the commanded part [s]."""
     randomise: Randomisation | None = field(default_factory=Randomisation)
     """None: the nominal scene, no noise, no drift."""
+    from_braced: bool = True
+    """The student takes over once the teacher is braced (`policies.braced_policy`); before,
+    the teacher drives and nothing is recorded. False: from activation."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -203,8 +210,11 @@ class DaggerController:
     name = "dagger"
 
     def __init__(self, teacher: BracingController, student: DualPolicyController, beta: float,
-                 drift_rate: FloatArray | None = None) -> None:
+                 drift_rate: FloatArray | None = None, *, from_braced: bool = True) -> None:
         self.teacher = teacher
+        self.from_braced = from_braced
+        self.active = not from_braced
+        """Recording and blending (before: the teacher braces alone, as `BracedPolicyController`)."""
         self.student = student
         self.beta = float(beta)
         self.drift_rate = np.zeros(2) if drift_rate is None else np.asarray(drift_rate, dtype=float)
@@ -230,6 +240,7 @@ class DaggerController:
 
     def reset(self, state: RobotState, context: ControllerContext) -> None:
         self._t = 0.0
+        self.active = not self.from_braced
         s = self._reported(state)
         self.teacher.reset(s, context)
         self.student.reset(s, context)
@@ -239,6 +250,12 @@ class DaggerController:
         self._t += CONTROL_DT
         qt = np.asarray(self.teacher.step(s, command).q)
         self.student.step(s, command)  # o_t with a_{t-1} = the executed action (set below)
+        if not self.active:
+            if self.teacher.phase not in BRACED_PHASES:  # the teacher braces alone, unrecorded
+                q_exec = set_last_action(self.student, qt)
+                self.teacher.executed(q_exec)
+                return JointTargets(q=q_exec, kp=self.student.kp, kd=self.student.kd)
+            self.active = True
         obs = self.student.observation
         labels = [(qt[i] - q0) / sc for i, q0, sc in zip(self.idx, self.q0, self.scale, strict=True)]
         self.obs.append(obs.astype(np.float32))
@@ -349,15 +366,16 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
         bundle = _STUDENTS[spec.bundle] = load_bundle(spec.bundle)
     student = DualPolicyController(bundle, DualPolicyConfig(
         calibration=cal, support=SupportReference(joint_q=tuple(float(v) for v in reg.reference.q_support))))
-    ctrl = DaggerController(teacher, student, spec.beta, drift)
+    ctrl = DaggerController(teacher, student, spec.beta, drift, from_braced=spec.from_braced)
     backend = SimBackend(sim)
     truth = TruthSink(backend)
     runner = Runner(backend, controller=ctrl, task=task, inline_sinks=[truth],
                     config=RunnerConfig(finally_damping_s=0.05, controller_thread=False))
     summary = runner.run(task.t_end + 0.5, handle_signals=False)
     n = len(ctrl.obs)
-    obs = np.array(ctrl.obs, dtype=np.float32).reshape(n, -1)
-    labels = np.array(ctrl.labels, dtype=np.float32).reshape(n, -1)
+    # (nothing recorded: the teacher never braced, or fell first)
+    obs = np.array(ctrl.obs, dtype=np.float32).reshape(n, OBS_SIZE)
+    labels = np.array(ctrl.labels, dtype=np.float32).reshape(n, ACTION_SIZE)
     f_obs = obs[:, 96] if n else np.zeros(0)
     return EpisodeResult(
         spec=spec,

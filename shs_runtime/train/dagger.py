@@ -30,6 +30,7 @@ import torch
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from policies.braced_policy import TAKES_OVER_BRACED
 from shs_runtime.eval.executors import LocalExecutor
 from shs_runtime.train.collect import PHASES, EpisodeResult, EpisodeSpec, run_episode
 from shs_runtime.train.export import (
@@ -59,10 +60,10 @@ class TrainConfig:
     jobs: int = 2
     """Parallel sim processes."""
     seed: int = 0
-    rounds: int = 9
+    rounds: int = 7
     episodes: tuple[int, ...] = (140, 80)
     """Episodes of round 0, then of every later round (the last value repeats)."""
-    betas: tuple[float, ...] = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05, 0.0)
+    betas: tuple[float, ...] = (1.0, 0.5, 0.2, 0.0)
     """Teacher share of the executed action per round (the last value repeats)."""
     regions: int = 16
     """Generated task regions (T1 moved and resized), solved by TRSO; 0: T1 only."""
@@ -70,11 +71,11 @@ class TrainConfig:
     """Share of episodes on T1 (the rest on the generated regions)."""
     task_time: tuple[float, float] = (12.0, 20.0)
     """Commanded part of an episode [s]."""
-    epochs: tuple[int, ...] = (12, 8)
+    epochs: tuple[int, ...] = (60, 20)
     """Epochs of the fit after round 0, then after every later round."""
     fit_minutes: float = 4.0
     """Longest fit per round [min]."""
-    batch: int = 4096
+    batch: int = 1024
     lr: float = 1e-3
     student_data_weight: int = 1
     """How many times each sample of a student-driven round (beta 0) counts in the fit."""
@@ -332,7 +333,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                        "val_samples": int(held.sum())})
         torch.save(student.state_dict(), cfg.work / "checkpoints" / f"round_{r}.pt")
         bundle = write_student_bundle(cfg.work / "bundles" / f"round_{r}", student.layers(), student.normalizers(),
-                                      provenance={"tool": "shs_runtime.train", "round": r})
+                                      provenance={"tool": "shs_runtime.train", "round": r,
+                                                  "takes_over": TAKES_OVER_BRACED})
         rl.bundle = str(bundle)
         if cfg.val_forces:
             w0 = time.perf_counter()
@@ -371,6 +373,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         "validation": best.validation,
         "torch": str(torch.__version__),
         "trained": True,
+        "takes_over": TAKES_OVER_BRACED,
         "quick": cfg.quick,
     }
     if cfg.out.exists():
