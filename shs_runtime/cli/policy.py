@@ -217,7 +217,8 @@ class CheckConfig:
 
     bundle: Path
     seconds: Annotated[float, Range(0.0, 3600.0, lo_open=True)] = 3.0
-    """Time in ACTIVE, after the 2 s ramp and 1 s hold [s]."""
+    """Time in ACTIVE, after the 2 s ramp and 1 s hold [s] (a bundle that takes over once braced:
+    after the bracing controller's approach, 6.4 s)."""
     seed: Annotated[int, Range(0, 2**32 - 1)] = 0
     """Seed of the sim's noise generator."""
     velocity: tuple[LinearSpeed, LinearSpeed, YawRate] = (0.0, 0.0, 0.0)
@@ -234,7 +235,9 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
     """
     from hal.sim.backend import SimBackend, SimConfig
     from hal.sim.scene import SceneConfig
+    from policies.braced_policy import takes_over_braced
     from policies.task import SceneSurfaces, policy_for_scene
+    from shs_runtime.eval.experiments import make_controller as trial_controller
     from shs_runtime.eval.experiments import stance_foot
     from shs_runtime.eval.truth import TruthSink
     from shs_runtime.runner import Runner, RunnerConfig
@@ -252,15 +255,19 @@ def run_check(cfg: CheckConfig) -> dict[str, Any]:
     sc = sim_cfg.scene
     surfaces = SceneSurfaces.from_scene(sc, start_xy=sim_cfg.initial_base_xy, start_yaw=sim_cfg.initial_yaw,
                                         who="shs-policy check")
+    controller: Any
     controller, task = policy_for_scene(
         cfg.bundle, surfaces, working_side=bundle.working_side,
         control_dt=runner_cfg.pd_period * runner_cfg.control_decimation,
         pd_period=runner_cfg.pd_period,
     )
+    approach = 0.0
+    if takes_over_braced(bundle.manifest.provenance):  # braced by the bracing controller first
+        controller, _, approach = trial_controller("policy", "T1", str(cfg.bundle))
     backend = SimBackend(sim_cfg)
     runner = Runner(backend, controller=controller, task=task, config=runner_cfg,
                     working_side=bundle.working_side, inline_sinks=[TruthSink(backend)])
-    duration = runner_cfg.ramp_duration + runner_cfg.hold_duration + cfg.seconds
+    duration = runner_cfg.ramp_duration + runner_cfg.hold_duration + approach + cfg.seconds
     summary = runner.run(duration, handle_signals=False)
     return _check_result(cfg, controller, summary, runner_cfg)
 

@@ -1,7 +1,9 @@
 """Episodes for DAgger: the teacher labels every tick while the teacher, the student or a blend drives.
 
 An episode is one lockstep sim run through the real `Runner` (ramp, hold, then ACTIVE) of a
-`DaggerController`, which on every control tick:
+`DaggerController`. Until the teacher has braced the robot it drives alone and nothing is
+recorded (the shipped policy takes over once braced, `policies.braced_policy`); from then on,
+on every control tick, it:
 
 1. passes the reported state (plus the episode's base-attitude drift on the IMU) to the
    teacher (`BracingController` on the state schedule: its phase and progress are read from the
