@@ -32,10 +32,15 @@ _SERIAL = (
     "tests/runtime/test_velocity_zenoh.py",
     "tests/corpus/test_console_scripts.py",  # each refusal within 5 s of wall time
     "tests/dashboard/test_live.py",  # a live Zenoh stream against wall-clock timeouts
+    "tests/eval/test_executors.py",  # a Ray head of its own: its client server misses its start beside the sims
 )
+_LAST = ("tests/eval/test_executors.py",)
+"""Serial tests run last: a Ray head's processes wind down after its test (a DDS bridge test
+right after it once missed its 90 s wait)."""
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if item.nodeid.startswith(_SERIAL):
             item.add_marker(pytest.mark.serial)
+    items.sort(key=lambda item: item.nodeid.startswith(_LAST))  # stable: the rest keep their order

@@ -33,8 +33,16 @@ RUN_CASES: list[tuple[str, list[str], str]] = [
     ("robot-id-slash", ["--duration", "0.2", "--telemetry", "--robot-id", "g1/left"], "--robot-id"),
     ("backend-unknown", ["--backend", "moon"], "--backend"),
     ("bracing-on-g1", ["--backend", "g1", "--controller", "bracing"], "--controller"),
-    ("policy-without-bundle", ["--controller", "policy", "--duration", "0.2"], "--bundle"),
 ]
+
+
+def test_shs_run_policy_without_a_policy_or_the_shipped_bundle(corpus, monkeypatch):
+    import policies.bundle
+
+    monkeypatch.setattr(policies.bundle, "SHIPPED_BUNDLE", corpus.tmp / "not_installed")
+    out = corpus.tmp / "summary.json"
+    argv = [*BASE, "--controller", "policy", "--duration", "0.2", "--summary-json", out]
+    corpus.refuse(run_cli.main, argv, file=None, key="--policy", outs=(out,))
 
 
 @pytest.mark.parametrize(("argv", "key"), [pytest.param(a, k, id=i) for i, a, k in RUN_CASES])

@@ -154,9 +154,13 @@ def test_run_config_refused(corpus, mutation, key):
     corpus.refuse(run_cli.main, argv, file=bad, key=key, outs=(out,))
 
 
-def test_run_config_policy_without_bundle_refused(corpus):
-    """controller: policy in the file (no --controller flag to override it) and no bundle."""
+def test_run_config_policy_without_bundle_refused(corpus, monkeypatch):
+    """controller: policy in the file (no --controller flag to override it), no bundle and no
+    shipped bundle installed."""
+    import policies.bundle
+
+    monkeypatch.setattr(policies.bundle, "SHIPPED_BUNDLE", corpus.tmp / "not_installed")
     bad = write_bad(corpus.tmp / "run.yaml", valid_run_yaml(), Set("controller", "policy"))
     out = corpus.tmp / "summary.json"
     argv = ["--config", bad, "--duration", "0.2", "--no-keyboard", "--quiet", "--summary-json", out]
-    corpus.refuse(run_cli.main, argv, file=bad, key="bundle", outs=(out,))
+    corpus.refuse(run_cli.main, argv, file=bad, key="policy", outs=(out,))

@@ -42,7 +42,10 @@ def test_the_config_choices_are_the_controllers():
         (["exp2", "--controller", "policy"], "key '--bundle'"),
     ],
 )
-def test_bad_arguments_exit_2_before_any_run(tmp_path: Path, capsys, args: list[str], says: str):
+def test_bad_arguments_exit_2_before_any_run(tmp_path: Path, capsys, monkeypatch, args: list[str], says: str):
+    import policies.bundle
+
+    monkeypatch.setattr(policies.bundle, "SHIPPED_BUNDLE", tmp_path / "not_installed")  # policy: no default
     assert main([*args, "--out", str(tmp_path / "out"), "--no-progress"]) == EXIT_INPUT
     line = _one_error_line(capsys.readouterr().err)
     assert line.startswith("shs-eval: error: argument: ") and says in line

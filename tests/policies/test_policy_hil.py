@@ -70,11 +70,14 @@ def test_shs_run_with_a_policy_bundle(synthetic_bundle, tmp_path, capsys):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--controller", "policy"], "--bundle"),
+        (["--controller", "policy"], "--policy"),  # and no shipped bundle (below)
         (["--controller", "policy", "--bundle", "/nonexistent/bundle"], "bundle directory not found"),
     ],
 )
-def test_shs_run_refuses_before_motion(args, message, capsys):
+def test_shs_run_refuses_before_motion(args, message, capsys, monkeypatch, tmp_path):
+    import policies.bundle
+
+    monkeypatch.setattr(policies.bundle, "SHIPPED_BUNDLE", tmp_path / "not_installed")
     assert shs_run.main(["--backend", "sim", "--duration", "1", *args]) == 2
     assert message in capsys.readouterr().err
 

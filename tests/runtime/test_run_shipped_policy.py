@@ -26,7 +26,7 @@ def test_without_the_shipped_bundle_the_refusal_names_the_key(tmp_path, capsys, 
     monkeypatch.setattr(policies.bundle, "SHIPPED_BUNDLE", missing)
     assert main(["--backend", "sim", "--controller", "policy", "--duration", "1", "--no-keyboard"]) == 2
     err = capsys.readouterr().err
-    assert err.count("shs-run: error:") == 1 and "--policy" in err and str(missing) in err
+    assert err.count("shs-run: error:") == 1 and "key '--policy'" in err and "shipped bundle is not installed" in err
 
 
 @pytest.mark.slow
