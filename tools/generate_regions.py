@@ -36,6 +36,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+from shs_runtime.cli import bounded_int  # noqa: E402
 from shs_runtime.trso.regions import (  # noqa: E402
     REGION_FORMAT,
     FeetConfig,
@@ -52,21 +53,6 @@ MAX_SUPPORT_REACH = 0.65
 #: Most regions one run generates and solves (each solve takes ~1 s of one core), and the most
 #: configurations `load_configurations` reads for the Generic reference.
 MAX_COUNT = 1000
-
-
-def _bounded_int(lo: int, hi: int) -> Any:
-    """An argparse type: an integer in [lo, hi] (anything else is an argparse error, exit 2)."""
-
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, found {text!r}") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"out of range (expected {lo}..{hi}, found {v})")
-        return v
-
-    return parse
 
 
 def random_region(rng: np.random.Generator, name: str) -> RegionFile:
@@ -124,10 +110,10 @@ def _solve(region_path: str, out_path: str) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--count", type=_bounded_int(1, MAX_COUNT), default=40, help=f"number of regions (1..{MAX_COUNT})")
+    ap.add_argument("--count", type=bounded_int(1, MAX_COUNT), default=40, help=f"number of regions (1..{MAX_COUNT})")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument(
-        "--jobs", type=_bounded_int(1, 64), default=max(1, min(64, os.cpu_count() or 2)), help="worker processes"
+        "--jobs", type=bounded_int(1, 64), default=max(1, min(64, os.cpu_count() or 2)), help="worker processes"
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--generic", action="store_true", help="write OUT/generic.yaml from the successful solves")

@@ -1092,11 +1092,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"shs-run: warning: {warning}", flush=True)
             if not use.used:
                 print(f"shs-run: the {cfg.controller} reads no surfaces: {use.source} is only checked", flush=True)
-        if main_job_controller(cfg) is not None:
+        name = main_job_controller(cfg)  # once: it may read the bundle
+        if name is not None:
             from shs_runtime.eval.experiments import MainJob
 
-            name = main_job_controller(cfg)
-            assert name is not None
             keep = args.duration or plan is not None  # a replay lasts as long as its recording
             if use is None and plan is None:
                 use = measure_main_job(MainJob(controller_name=name, bundle=cfg.bundle if name == "policy" else None),

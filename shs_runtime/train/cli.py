@@ -17,25 +17,10 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import sys  # noqa: E402
-from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from hal.errors import ShsError  # noqa: E402
-
-
-def _bounded(lo: int, hi: int) -> Callable[[str], int]:
-    """An argparse type: an integer in [lo, hi] (anything else: an argparse error, exit 2)."""
-
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, found {text!r}") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"out of range (expected {lo}..{hi}, found {v})")
-        return v
-
-    return parse
+from shs_runtime.cli import bounded_int  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,14 +30,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--work", type=Path, default=None,
                     help="data, checkpoints, per-round bundles (default out/train/<name of --out>)")
     ap.add_argument("--quick", action="store_true", help="pipeline test: tiny data, one round, no quality")
-    ap.add_argument("--jobs", type=_bounded(1, 64), default=2, help="parallel sim processes (default 2)")
-    ap.add_argument("--rounds", type=_bounded(1, 50), default=None, help="DAgger rounds (default 7; --quick 1)")
+    ap.add_argument("--jobs", type=bounded_int(1, 64), default=2, help="parallel sim processes (default 2)")
+    ap.add_argument("--rounds", type=bounded_int(1, 50), default=None, help="DAgger rounds (default 7; --quick 1)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--episodes", type=_bounded(1, 100_000), nargs="+", default=None,
+    ap.add_argument("--episodes", type=bounded_int(1, 100_000), nargs="+", default=None,
                     help="episodes of round 0, then of each later round (default 140 80)")
-    ap.add_argument("--regions", type=_bounded(0, 200), default=None,
+    ap.add_argument("--regions", type=bounded_int(0, 200), default=None,
                     help="generated task regions (default 16; 0: T1 only)")
-    ap.add_argument("--epochs", type=_bounded(1, 10_000), nargs="+", default=None,
+    ap.add_argument("--epochs", type=bounded_int(1, 10_000), nargs="+", default=None,
                     help="fit epochs after round 0, then after each later round (default 12 8)")
     ap.add_argument("--fit-minutes", type=float, default=None, help="longest fit per round [min] (default 4)")
     ap.add_argument("--resume", action="store_true",

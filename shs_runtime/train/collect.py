@@ -61,9 +61,6 @@ PHASES = tuple(p.value for p in Phase)
 POLICY_TASK_START = RUNNER_PREP + POLICY_READY_S + 0.2
 """Runner time of the first command in the experiments' policy trials [s]
 (`shs_runtime.eval.experiments.make_controller` gives the policy the teacher's time)."""
-TEACHER_CONFIG = APPROACH_CONFIG
-"""The teacher: the bracing controller on the state schedule, so every label is a function of
-what the student observes (SHS-143 has no clock; docs/training.md)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -361,7 +358,9 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
     """Run one episode in lockstep (a pool task)."""
     w0 = time.perf_counter()
     reg, sim, cal, drift, task = episode_setup(spec)
-    teacher = BracingController(reg.reference, cal, TEACHER_CONFIG)
+    # the bracing controller on the state schedule: every label a function of what the student
+    # observes (SHS-143 has no clock; docs/training.md)
+    teacher = BracingController(reg.reference, cal, APPROACH_CONFIG)
     bundle = _STUDENTS.get(spec.bundle)
     if bundle is None:
         _STUDENTS.clear()

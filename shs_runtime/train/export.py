@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from hal.robot.description import default_description
 from hal.schema import to_dict
+from policies.braced_policy import APPROACH_CONFIG
 from policies.bracing import BracingConfig
 from policies.bundle import ACTOR_DIMS
 from policies.export import HIDDEN, Layer, default_manifest, mlp_to_onnx, random_mlp, write_bundle
@@ -61,10 +62,7 @@ def sha256_file(path: Path) -> str:
 
 def teacher_provenance(cfg: BracingConfig | None = None) -> dict[str, Any]:
     """The teacher as provenance: its class and every setting."""
-    if cfg is None:
-        from shs_runtime.train.collect import TEACHER_CONFIG
-
-        cfg = TEACHER_CONFIG
+    cfg = cfg or APPROACH_CONFIG
     return {"controller": "policies.bracing.BracingController", "config": to_dict(cfg)}
 
 
