@@ -26,7 +26,9 @@ printed before `ready` as `ft: rdt_port P http_port Q` (`BridgeProcess.ft_port`,
 Test control on stdin, one command a line: `remote BUTTON...` (press those buttons; `remote`
 alone releases), `corrupt N` (the next N frames carry a wrong CRC; -1 forever, 0 stops),
 `rogue` (create a second rt/lowcmd writer now; `rogue arm_sdk`: an rt/arm_sdk writer),
-`weights` (print `weights {json}`: every rt/arm_sdk weight received, in order), `latency`
+`weights` (print `weights {json}`: every rt/arm_sdk weight received, in order), `matched`
+(print `matched {json}`: how many writers each command reader, `lowcmd` and `arm_sdk`, has
+matched; until discovery matched a writer, its frames are dropped), `latency`
 (print `latency {json}`: state published -> tagged rt/lowcmd received, since the previous
 `latency`, by `hal.g1.latency.LatencyProbe`; the first one starts the probe), `quit`. It
 prints `ready` once its DDS entities exist (`--onboard`: once the robot stands), and its counts
@@ -68,6 +70,7 @@ from hal.g1.transport import (
     lowcmd_reader,
     lowcmd_writer,
     lowstate_writer,
+    matched_writers,
     participant,
     take_raw,
     write_raw,
@@ -309,6 +312,8 @@ class Bridge:
         self._rogue: Writer | None = None
         self._rogue_sdk: Writer | None = None
         self._p: Participant | None = None
+        self._readers: dict[str, Reader] = {}
+        """The command readers by topic kind (`lowcmd`, `arm_sdk`), for the `matched` control."""
         self._latency: LatencyProbe | None = None
         """Started by the `latency` control: round trips of tagged commands."""
         self._sdk: tuple[JointCommand, float] | None = None
@@ -355,6 +360,7 @@ class Bridge:
             else None
         )
         sdk_reader = arm_sdk_reader(p) if cfg.onboard else None
+        self._readers = {"lowcmd": reader} | ({"arm_sdk": sdk_reader} if sdk_reader is not None else {})
         lines: queue.Queue[str] = queue.Queue()
         if self.control is not None:
             threading.Thread(target=_read_lines, args=(self.control, lines), name="bridge-stdin", daemon=True).start()
@@ -482,6 +488,9 @@ class Bridge:
             print("latency " + json.dumps(report), flush=True)
         elif words[0] == "weights":
             print("weights " + json.dumps([round(w, 7) for w in self.weights]), flush=True)
+        elif words[0] == "matched":
+            counts = {kind: len(matched_writers(r)) for kind, r in self._readers.items()}
+            print("matched " + json.dumps(counts), flush=True)
         elif words[0] == "corrupt" and len(words) == 2:
             self._corrupt = int(words[1])
         else:

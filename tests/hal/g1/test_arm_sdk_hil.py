@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -46,6 +47,15 @@ SIM_ARM = replace(SIM, arm_sdk=RAMP)
 
 def _weights(bridge: BridgeProcess) -> np.ndarray:
     return np.array(json.loads(bridge.query("weights", "weights ")))
+
+
+def _wait_until_matched(bridge: BridgeProcess, kind: str = "arm_sdk", timeout: float = 10.0) -> None:
+    """Until the bridge's reader has matched our writer, it drops our frames (discovery matches the
+    two sides independently; the backend waits only for its own side)."""
+    deadline = time.monotonic() + timeout
+    while json.loads(bridge.query("matched", "matched "))[kind] < 1:
+        assert time.monotonic() < deadline, f"the bridge matched no {kind} writer within {timeout:g} s"
+        time.sleep(0.02)
 
 
 def _bridge_line(bridge: BridgeProcess, prefix: str) -> str:
@@ -103,6 +113,7 @@ def test_arm_sdk_backend_lifecycle_and_what_it_sends(onboard):
     try:
         backend.open()
         assert backend.lifecycle is Lifecycle.INACTIVE
+        _wait_until_matched(onboard)
         s = backend.read()
         with pytest.raises(BackendError, match="refused in state inactive"):
             backend.write(JointCommand.damping(s.q))
