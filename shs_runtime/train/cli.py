@@ -36,9 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--episodes", type=bounded_int(1, 100_000), nargs="+", default=None,
                     help="episodes of round 0, then of each later round (default 140 80)")
     ap.add_argument("--regions", type=bounded_int(0, 200), default=None,
-                    help="generated task regions (default 16; 0: T1 only)")
+                    help="generated task regions (default 40; 0: T1 only)")
     ap.add_argument("--epochs", type=bounded_int(1, 10_000), nargs="+", default=None,
-                    help="fit epochs after round 0, then after each later round (default 12 8)")
+                    help="fit epochs after round 0, then after each later round (default 60 20)")
     ap.add_argument("--fit-minutes", type=float, default=None, help="longest fit per round [min] (default 4)")
     ap.add_argument("--resume", action="store_true",
                     help="continue the training in --work (its data and last checkpoint) up to --rounds")

@@ -20,8 +20,9 @@ on every control tick, it:
 
 Everything an episode varies is drawn from its seed (`EpisodeSpec`): the region (T1 or a
 generated one with its TRSO solution), the task (figure-eights of varying period, size,
-direction and force, or point targets with force steps, forces 0-60 N, starting 5.4-11.1 s
-into the run so commands also arrive before the teacher is braced), and the domain
+direction and force; point targets with force steps, a third of them at the region's corners,
+forces 0-60 N; or Experiment 1's force staircase to 50-80 N at the centre or a corner; starting
+5.4-11.1 s into the run so commands also arrive before the teacher is braced), and the domain
 randomisation (`Randomisation`). The teacher and the student see only what the robot reports.
 """
 
@@ -48,7 +49,7 @@ from policies.observation import OBS_SIZE
 from shs_runtime.eval.experiments import FRICTION_RANGE, POLICY_READY_S, RUNNER_PREP
 from shs_runtime.eval.truth import TruthSink
 from shs_runtime.runner import Runner, RunnerConfig
-from shs_runtime.tasks import RegionGeometry
+from shs_runtime.tasks import POSITIONS, RegionGeometry
 from shs_runtime.train.regions import RegionSource, TrainingRegion, load_training_region
 
 FloatArray = NDArray[np.float64]
@@ -137,13 +138,30 @@ def _force_profile(rng: np.random.Generator, n: int, f_max: float) -> FloatArray
     return np.interp(np.arange(n) * CONTROL_DT, knots_t, levels)
 
 
+STEP_LEVELS = tuple(float(f) for f in range(0, 81, 10))
+"""The force staircase of "steps" tasks (Experiment 1's levels) [N]."""
+CORNER_SHARE = 0.3
+"""Share of point targets placed at a corner of the region (Experiment 1's positions)."""
+
+
+def _region_point(rng: np.random.Generator, geo: RegionGeometry) -> FloatArray:
+    """A target on the region: a corner (`CORNER_SHARE`, +-1 cm) or anywhere uniformly."""
+    hu, hv = geo.half_size
+    if rng.random() < CORNER_SHARE:
+        p = geo.position(POSITIONS[1 + int(rng.integers(4))])
+        return np.asarray(p + rng.uniform(-0.01, 0.01) * geo.u_H + rng.uniform(-0.01, 0.01) * geo.v_H)
+    return np.asarray(geo.centre_H + rng.uniform(-hu, hu) * geo.u_H + rng.uniform(-hv, hv) * geo.v_H)
+
+
 def sample_task(rng: np.random.Generator, geo: RegionGeometry, t_start: float, duration: float,
                 f_max: float = 60.0) -> SampledTask:
-    """A figure-eight (half of the episodes) or point targets with force steps on the region."""
+    """A figure-eight (40 % of the episodes), point targets with force steps on the region (30 %),
+    or Experiment 1's force staircase at the centre or a corner (30 %)."""
     n = max(1, round(duration / CONTROL_DT))
     t = np.arange(n) * CONTROL_DT
     hu, hv = geo.half_size
-    if rng.random() < 0.5:
+    kind = rng.random()
+    if kind < 0.4:
         lead = float(rng.uniform(2.5, 3.5))
         period = float(rng.uniform(6.0, 12.0))
         cov = float(rng.uniform(0.5, 0.95))
@@ -153,14 +171,36 @@ def sample_task(rng: np.random.Generator, geo: RegionGeometry, t_start: float, d
         p = (geo.centre_H[None, :] + (cov * hu * np.sin(sign * w * s))[:, None] * geo.u_H[None, :]
              + (cov * hv * np.sin(2.0 * w * s))[:, None] * geo.v_H[None, :])
         return SampledTask(t_start, p, _force_profile(rng, n, f_max), geo.normal_H, "figure_eight")
-    # points: move (smoothstep, 0.6-1.5 s) then hold 2-3.5 s at a force level, repeated
+    if kind < 0.7:
+        return _points_task(rng, geo, t_start, n, f_max)
+    return _steps_task(rng, geo, t_start, n)
+
+
+def _steps_task(rng: np.random.Generator, geo: RegionGeometry, t_start: float, n: int) -> SampledTask:
+    """Experiment 1 as the trials run it (`shs_runtime.tasks.StaticForceSteps`): one position
+    (C or a corner, +-1 cm) from the first command, 2.5 s at 0 N to reach and press, then the
+    staircase 0, 10, ... N holding 2-3 s a level, up to 50-80 N (the teacher's usable force).
+    As long as its staircase, up to 2 `n` ticks (the default episodes' 12-20 s: whole staircases)."""
+    name = POSITIONS[int(rng.integers(len(POSITIONS)))]
+    p0 = geo.position(name) + rng.uniform(-0.01, 0.01) * geo.u_H + rng.uniform(-0.01, 0.01) * geo.v_H
+    top = int(rng.integers(5, len(STEP_LEVELS)))  # the last level: 50..80 N
+    hold = float(rng.uniform(2.0, 3.0))
+    f = [np.zeros(round(2.5 / CONTROL_DT))]
+    f += [np.full(round(hold / CONTROL_DT), STEP_LEVELS[k]) for k in range(top + 1)]
+    force = np.concatenate(f)[: 2 * n]
+    return SampledTask(t_start, np.repeat(p0[None, :], len(force), axis=0), force, geo.normal_H, f"steps_{name}")
+
+
+def _points_task(rng: np.random.Generator, geo: RegionGeometry, t_start: float, n: int,
+                 f_max: float) -> SampledTask:
+    """Move (smoothstep, 0.6-1.5 s) then hold 2-3.5 s at a force level, repeated."""
     p = np.zeros((n, 3))
     f = np.zeros(n)
-    cur = geo.centre_H + rng.uniform(-hu, hu) * geo.u_H + rng.uniform(-hv, hv) * geo.v_H
+    cur = _region_point(rng, geo)
     i = 0
     first = True
     while i < n:
-        nxt = geo.centre_H + rng.uniform(-hu, hu) * geo.u_H + rng.uniform(-hv, hv) * geo.v_H
+        nxt = _region_point(rng, geo)
         level = 0.0 if rng.random() < 0.1 else float(rng.uniform(0.0, f_max))
         k_move = 0 if first else round(float(rng.uniform(0.6, 1.5)) / CONTROL_DT)
         k_hold = round(float(rng.uniform(2.0, 3.5) + (2.5 if first else 0.0)) / CONTROL_DT)

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from policies.braced_policy import TAKES_OVER_BRACED
+from shs_runtime.eval import metrics as mt
 from shs_runtime.eval.executors import LocalExecutor
 from shs_runtime.train.collect import PHASES, EpisodeResult, EpisodeSpec, run_episode
 from shs_runtime.train.export import (
@@ -65,9 +66,9 @@ class TrainConfig:
     """Episodes of round 0, then of every later round (the last value repeats)."""
     betas: tuple[float, ...] = (1.0, 0.5, 0.2, 0.0)
     """Teacher share of the executed action per round (the last value repeats)."""
-    regions: int = 16
+    regions: int = 40
     """Generated task regions (T1 moved and resized), solved by TRSO; 0: T1 only."""
-    t1_share: float = 0.5
+    t1_share: float = 0.35
     """Share of episodes on T1 (the rest on the generated regions)."""
     task_time: tuple[float, float] = (12.0, 20.0)
     """Commanded part of an episode [s]."""
@@ -79,10 +80,16 @@ class TrainConfig:
     lr: float = 1e-3
     student_data_weight: int = 1
     """How many times each sample of a student-driven round (beta 0) counts in the fit."""
+    phase_weight: tuple[tuple[str, int], ...] = (("reach", 4), ("press", 4))
+    """How many times a sample of these teacher phases counts in the fit: moving to a target and
+    pressing onto the surface are ~2 % of the ticks and were run 5's worst fit (0.07 against
+    0.003 in track), which is where it failed Experiment 1's corners."""
     val_forces: tuple[float, ...] = (25.0, 40.0)
     """Validation figure-eights on T1 [N] (student alone), one trial each."""
     val_cycles: int = 2
     """Cycles per validation trial (the first is skipped by the metric)."""
+    val_positions: tuple[str, ...] = ("LL", "UR")
+    """Validation force staircases (Experiment 1, levels 0-80 N) at these positions of T1."""
     check_seconds: float = 3.0
     """`shs-policy check` time in ACTIVE for the exported bundle [s]."""
     resume: bool = False
@@ -96,7 +103,7 @@ class TrainConfig:
         """Tiny data (2 short teacher episodes on T1), one round, one epoch, export, 2 s check."""
         return TrainConfig(out=out, work=work, jobs=jobs, seed=seed, rounds=1, episodes=(2,), regions=0,
                            t1_share=1.0, task_time=(2.0, 3.0), epochs=(1,), fit_minutes=1.0, batch=512,
-                           val_forces=(), check_seconds=2.0, quick=True)
+                           val_forces=(), val_positions=(), check_seconds=2.0, quick=True)
 
     def per_round(self, values: Sequence[Any], r: int) -> Any:
         return values[min(r, len(values) - 1)]
@@ -112,7 +119,7 @@ class RoundLog:
     samples: int
     samples_total: int
     teacher_falls: int
-    """Episodes that fell with beta 1 (dropped: not demonstrations)."""
+    """Episodes that fell with beta 1 (kept up to `FALL_DROP_S` before the fall, as every fall)."""
     falls: int
     """Episodes that fell (any beta)."""
     mean_gap: float
@@ -162,24 +169,46 @@ def collect(cfg: TrainConfig, specs: list[EpisodeSpec], desc: str) -> list[Episo
 
 
 def validation_trials(cfg: TrainConfig, controller: str, bundle: Path | None) -> list[dict[str, Any]]:
-    """Figure-eights on T1 at `cfg.val_forces` (one trial each, nominal calibration, seeds
-    97_000 + force: not the experiments' seeds), through the experiments' `run_trial`."""
+    """Figure-eights on T1 at `cfg.val_forces` and force staircases at `cfg.val_positions` (one
+    trial each, nominal calibration, seeds 97_000 + force / 98_000 + position: not the
+    experiments' seeds), through the experiments' `run_trial`."""
     from shs_runtime.eval.experiments import TrialSpec, run_many
+    from shs_runtime.tasks import POSITIONS
 
-    specs = [TrialSpec(experiment="exp2", controller=controller, force=f, seed=97_000 + int(f),
-                       bundle=None if bundle is None else str(bundle), cycles=cfg.val_cycles, calibrate=False)
-             for f in cfg.val_forces]
+    b = None if bundle is None else str(bundle)
+    specs = [TrialSpec(experiment="exp2", controller=controller, force=f, seed=97_000 + int(f), bundle=b,
+                       cycles=cfg.val_cycles, calibrate=False) for f in cfg.val_forces]
+    specs += [TrialSpec(experiment="exp1", controller=controller, position=p, seed=98_000 + POSITIONS.index(p),
+                        bundle=b, calibrate=False) for p in cfg.val_positions]
     if not specs:
         return []
     rows = []
     for d in run_many(specs, jobs=cfg.jobs, progress=cfg.progress):
         m = d.metrics
-        rows.append({"force": d.spec.force, "e_f": _num(m["e_f"]), "e_tan": _num(m["e_tan"]),
+        if d.spec.experiment == "exp1":
+            sustained = [bool(x) for x in m["sustained"]]
+            usable = mt.contiguous_usable(m["levels"], np.array(sustained))
+            rows.append({"experiment": "exp1", "position": d.spec.position, "usable": usable,
+                         "sustained": sustained, "fell": bool(m["fell"]), "final_mode": m["final_mode"],
+                         "faults": m["faults"], "first_fault_s": m["first_fault_s"],
+                         "active_s": float(d.t[-1] - d.t[0]) if d.t.size else 0.0})
+            continue
+        rows.append({"experiment": "exp2", "force": d.spec.force, "e_f": _num(m["e_f"]), "e_tan": _num(m["e_tan"]),
                      "mean_force": _num(m["mean_force"]), "contact_fraction": _num(m["contact_fraction"]),
                      "fell": bool(m["fell"]), "final_mode": m["final_mode"], "faults": m["faults"],
                      "first_fault_s": m["first_fault_s"],
                      "active_s": float(d.t[-1] - d.t[0]) if d.t.size else 0.0})
     return rows
+
+
+def describe(v: dict[str, Any]) -> str:
+    """One validation row, short: `25 N e_f 3.6 N e_tan 0.7 cm` or `LL usable 60 N`."""
+    fell = " FELL" if v["fell"] else ""
+    if v.get("experiment") == "exp1":
+        return f"{v['position']} usable {'none' if v['usable'] is None else format(v['usable'], 'g') + ' N'}{fell}"
+    e_f = "-" if v["e_f"] is None else f"{v['e_f']:.1f}"
+    e_tan = "-" if v["e_tan"] is None else f"{100 * v['e_tan']:.1f}"
+    return f"{v['force']:g} N e_f {e_f} N e_tan {e_tan} cm{fell}"
 
 
 def _stood(x: RoundLog) -> float:
@@ -191,12 +220,21 @@ def _num(x: Any) -> float | None:
     return float(x) if x is not None and np.isfinite(x) else None
 
 
+USABLE_TOP = 80.0
+"""Experiment 1's top level [N]: a staircase's score term is its shortfall below this."""
+
+
 def score(rows: list[dict[str, Any]]) -> float:
-    """e_f / 10 N + e_tan / 1 cm averaged over the trials; a fall or a missing value: inf."""
+    """Averaged over the trials: a figure-eight's e_f / 10 N + e_tan / 1 cm (a fall or a missing
+    value: inf), a staircase's shortfall of usable force below 80 N / 10 N (a fall there ends
+    the usable range: the teacher, too, falls at the top levels)."""
     if not rows:
         return math.inf
     s = 0.0
     for r in rows:
+        if r.get("experiment") == "exp1":
+            s += (USABLE_TOP - (r["usable"] if r["usable"] is not None else -10.0)) / 10.0
+            continue
         if r["fell"] or r["e_f"] is None or r["e_tan"] is None:
             return math.inf
         s += r["e_f"] / 10.0 + r["e_tan"] / 0.01
@@ -215,16 +253,30 @@ def _before_fall(x: EpisodeResult) -> EpisodeResult:
     return dataclasses.replace(x, obs=x.obs[:n], labels=x.labels[:n], phase=x.phase[:n])
 
 
-def _save_round(path: Path, results: list[EpisodeResult], r: int) -> tuple[NDArray[np.float32], NDArray[np.float32],
-                                                                             NDArray[np.int64]]:
-    keep = [y for y in (_before_fall(x) for x in results if not (x.spec.beta >= 1.0 and x.fell)) if len(y.obs)]
+Round = tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.int64], NDArray[np.int8]]
+"""One round's data: observations, labels, episode ids, teacher phases (as `_save_round` writes them)."""
+
+
+def _save_round(path: Path, results: list[EpisodeResult], r: int) -> Round:
+    # A teacher's fall comes at a level beyond what it can hold (the staircases go to 80 N): what
+    # it did before is still the demonstration, at the corners as well.
+    keep = [y for y in (_before_fall(x) for x in results) if len(y.obs)]
     obs = np.concatenate([x.obs for x in keep]) if keep else np.zeros((0, 143), np.float32)
     lab = np.concatenate([x.labels for x in keep]) if keep else np.zeros((0, 29), np.float32)
     ep = np.concatenate([np.full(len(x.obs), r * 100_000 + x.spec.index, np.int64) for x in keep]) if keep \
         else np.zeros(0, np.int64)
     phase = np.concatenate([x.phase for x in keep]) if keep else np.zeros(0, np.int8)
     np.savez(path, obs=obs, labels=lab, episode=ep, phase=phase)
-    return obs, lab, ep
+    return obs, lab, ep, phase
+
+
+def fit_repeats(phase: NDArray[np.int8], round_weight: int,
+                phase_weight: Sequence[tuple[str, int]]) -> NDArray[np.int64]:
+    """How many times each sample counts in the fit: the round's weight, times its phase's."""
+    k = np.full(len(phase), round_weight, np.int64)
+    for name, w in phase_weight:
+        k[phase == PHASES.index(name)] *= w
+    return k
 
 
 def train(cfg: TrainConfig) -> dict[str, Any]:
@@ -262,7 +314,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         log["teacher_score"] = score(log["teacher_validation"])
 
     bundle = untrained_bundle(cfg.work / "bundles" / "untrained", seed=cfg.seed)
-    data: list[tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.int64]]] = []
+    data: list[Round] = []
     student: Student | None = None
     rounds: list[RoundLog] = []
     if cfg.resume and (cfg.work / LOG_FILE).is_file():
@@ -271,7 +323,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         rounds = [RoundLog(**x) for x in old["rounds"]][: cfg.rounds]
         for x in rounds:
             z = np.load(x.data_file)
-            data.append((z["obs"], z["labels"], z["episode"]))
+            data.append((z["obs"], z["labels"], z["episode"], z["phase"]))
         if rounds:
             student = Student.from_state_dict(torch.load(cfg.work / "checkpoints" / f"round_{rounds[-1].round}.pt"))
             bundle = Path(rounds[-1].bundle)
@@ -286,8 +338,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         results = collect(cfg, specs, f"round {r} (beta {specs[0].beta:g})")
         wall = time.perf_counter() - w0
         data_path = cfg.work / "data" / f"round_{r}.npz"
-        obs, lab, ep = _save_round(data_path, results, r)
-        data.append((obs, lab, ep))
+        data.append(_save_round(data_path, results, r))
+        obs, lab = data[-1][0], data[-1][1]
         rl = RoundLog(
             round=r, beta=specs[0].beta, episodes=len(results), samples=len(obs),
             samples_total=sum(len(d[0]) for d in data),
@@ -305,13 +357,14 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                   f"student-teacher gap {rl.mean_gap:.3f}, collection {wall:.0f} s")
 
         # The student's own states (beta 0 rounds) are few (its episodes end at its falls) and
-        # are where it fails: each counts `student_data_weight` times.
+        # are where it fails: each counts `student_data_weight` times; rare phases count more.
         reps = [cfg.student_data_weight if x.beta <= 0.0 else 1 for x in rounds] + [
             cfg.student_data_weight if specs[0].beta <= 0.0 else 1]
         reps = reps[len(reps) - len(data):]
-        all_obs = np.concatenate([d[0] for d, k in zip(data, reps, strict=True) for _ in range(k)])
-        all_lab = np.concatenate([d[1] for d, k in zip(data, reps, strict=True) for _ in range(k)])
-        all_ep = np.concatenate([d[2] for d, k in zip(data, reps, strict=True) for _ in range(k)])
+        counts = [fit_repeats(d[3], k, cfg.phase_weight) for d, k in zip(data, reps, strict=True)]
+        all_obs = np.concatenate([np.repeat(d[0], c, axis=0) for d, c in zip(data, counts, strict=True)])
+        all_lab = np.concatenate([np.repeat(d[1], c, axis=0) for d, c in zip(data, counts, strict=True)])
+        all_ep = np.concatenate([np.repeat(d[2], c) for d, c in zip(data, counts, strict=True)])
         if student is None:
             student = Student(Normalisers.from_data(obs, lab), seed=cfg.seed)
         held = (all_ep * 2654435761 % 100) < 5  # ~5 % of the episodes, by episode
@@ -341,10 +394,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
             rl.validation = validation_trials(cfg, "policy", bundle)
             rl.fit["validation_wall_s"] = time.perf_counter() - w0
             rl.score = score(rl.validation)
-            _say(cfg, f"round {r} validation: " + ", ".join(
-                f"{v['force']:g} N e_f {v['e_f'] if v['e_f'] is None else round(v['e_f'], 1)} N "
-                f"e_tan {v['e_tan'] if v['e_tan'] is None else round(100 * v['e_tan'], 1)} cm"
-                f"{' FELL' if v['fell'] else ''}" for v in rl.validation))
+            _say(cfg, f"round {r} validation: " + ", ".join(describe(v) for v in rl.validation))
         rounds.append(rl)
         log["rounds"] = [dataclasses.asdict(x) for x in rounds]
         (cfg.work / LOG_FILE).write_text(json.dumps(log, indent=1, default=_json_default))
@@ -410,13 +460,13 @@ def _json_default(o: Any) -> Any:
 
 
 def plot_log(log: dict[str, Any], path: Path) -> None:
-    """Losses per epoch over the rounds and the validation e_f / e_tan per round (PNG)."""
+    """Losses per epoch over the rounds, the validation e_f and usable force per round (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(15, 4))
     k = 0
     for r in log["rounds"]:
         tl, vl = r["fit"].get("train_loss", []), r["fit"].get("val_loss", [])
@@ -430,14 +480,29 @@ def plot_log(log: dict[str, Any], path: Path) -> None:
     a1.set_ylabel("standardised action MSE")
     a1.legend()
     for j, f in enumerate(log["config"]["val_forces"]):
-        ef = [next((v["e_f"] for v in r["validation"] if v["force"] == f), None) for r in log["rounds"]]
+        ef = [next((v["e_f"] for v in r["validation"] if v.get("force") == f), None) for r in log["rounds"]]
         a2.plot(range(len(ef)), [np.nan if v is None else v for v in ef], "o-", color=f"C{j}", label=f"student {f:g} N")
-        tv = next((v["e_f"] for v in log.get("teacher_validation", []) if v["force"] == f), None)
+        tv = next((v["e_f"] for v in log.get("teacher_validation", []) if v.get("force") == f), None)
         if tv is not None:
             a2.axhline(tv, color=f"C{j}", ls="--", label=f"teacher {f:g} N")
     a2.set_xlabel("round")
     a2.set_ylabel("validation e_f [N]")
     a2.legend(fontsize=8)
+    for j, pos in enumerate(log["config"].get("val_positions", [])):
+        def usable(rows: list[dict[str, Any]], pos: str = pos) -> float:
+            u = next((v["usable"] for v in rows if v.get("position") == pos), None)
+            return np.nan if u is None else float(u)
+
+        a3.plot(range(len(log["rounds"])), [usable(r["validation"]) for r in log["rounds"]], "o-", color=f"C{j}",
+                label=f"student {pos}")
+        tv = usable(log.get("teacher_validation", []))
+        if np.isfinite(tv):
+            a3.axhline(tv, color=f"C{j}", ls="--", label=f"teacher {pos}")
+    a3.set_xlabel("round")
+    a3.set_ylabel("validation usable force [N]")
+    a3.set_ylim(-5, USABLE_TOP + 5)
+    if log["config"].get("val_positions"):
+        a3.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
