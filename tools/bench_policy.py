@@ -20,6 +20,7 @@ observation build is made of). Target (issue 13): hot step p99 <= 150 us.
 
     python tools/bench_policy.py                  # both, 5000 hot ticks, 20 s in the runner
     python tools/bench_policy.py --ticks 20000 --repeat 3 --json
+    python tools/bench_policy.py --bundle policies/data/shs_t1_dual   # the shipped, trained bundle
 """
 
 from __future__ import annotations
@@ -159,10 +160,12 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=5000, help="hot-loop ticks per repeat")
     ap.add_argument("--runner-seconds", type=float, default=20.0, help="ACTIVE time in the runner run [s] (0: skip)")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--bundle", type=Path, default=None,
+                    help="measure this bundle directory (default: a synthetic one of the paper's size)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        bundle = make_synthetic_bundle(Path(tmp) / "bench", seed=0)
+        bundle = args.bundle or make_synthetic_bundle(Path(tmp) / "bench", seed=0)
         states = record_states(bundle)
         runs = []
         for _ in range(args.repeat):
@@ -173,17 +176,19 @@ def main() -> None:
             if args.runner_seconds > 0:
                 r["runner"] = bench_runner(bundle, args.runner_seconds)
             runs.append(r)
-    result = {
+    result: dict[str, Any] = {
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                     "loadavg": os.getloadavg()},
         "actors": "256-256-128 ELU MLPs, 143 -> 7 and 143 -> 22, onnxruntime 1 thread, IO binding",
+        "bundle": str(args.bundle) if args.bundle else "synthetic",
         "target_p99_us": TARGET_P99_US,
         "runs": runs,
     }
     if args.json:
         print(json.dumps(result, indent=2))
         return
-    print(f"dual-policy tick ({result['actors']}); load average {result['machine']['loadavg']}")
+    print(f"dual-policy tick ({result['actors']}; bundle {result['bundle']}); "
+          f"load average {result['machine']['loadavg']}")
     for i, r in enumerate(runs):
         for mode, stages in r.items():
             if mode == "ratio":
