@@ -297,8 +297,11 @@ class BracingConfig:
     """Body path target ahead of the measured posture, in fractions of a path segment."""
     state_touch_lead: Gap = 0.01
     """Supporting hand target this much nearer its surface than measured (TOUCH) [m]."""
-    state_press_lead: Gap = 0.01
-    """Working hand target this much nearer the task surface than measured (PRESS) [m]."""
+    state_press_lead: Gap = 0.03
+    """Working hand target this much nearer the task surface than measured (PRESS) [m], never
+    deeper than `work_preload`. As far as the reach leads: at 1 cm the first press target was so
+    near the reach's goal (`approach_gap` off the surface) that a student trained on it stopped
+    there, 5 cm short of the surface (runs 5 and 6 at Experiment 1's LL corner)."""
     state_reach_lead: Gap = 0.03
     """Working hand target at most this far ahead of the measured hand (REACH) [m]."""
     state_contact_gap: Gap = 0.005

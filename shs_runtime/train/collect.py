@@ -155,13 +155,13 @@ def _region_point(rng: np.random.Generator, geo: RegionGeometry) -> FloatArray:
 
 def sample_task(rng: np.random.Generator, geo: RegionGeometry, t_start: float, duration: float,
                 f_max: float = 60.0) -> SampledTask:
-    """A figure-eight (40 % of the episodes), point targets with force steps on the region (30 %),
+    """A figure-eight (45 % of the episodes), point targets with force steps on the region (25 %),
     or Experiment 1's force staircase at the centre or a corner (30 %)."""
     n = max(1, round(duration / CONTROL_DT))
     t = np.arange(n) * CONTROL_DT
     hu, hv = geo.half_size
     kind = rng.random()
-    if kind < 0.4:
+    if kind < 0.45:
         lead = float(rng.uniform(2.5, 3.5))
         period = float(rng.uniform(6.0, 12.0))
         cov = float(rng.uniform(0.5, 0.95))
@@ -171,7 +171,7 @@ def sample_task(rng: np.random.Generator, geo: RegionGeometry, t_start: float, d
         p = (geo.centre_H[None, :] + (cov * hu * np.sin(sign * w * s))[:, None] * geo.u_H[None, :]
              + (cov * hv * np.sin(2.0 * w * s))[:, None] * geo.v_H[None, :])
         return SampledTask(t_start, p, _force_profile(rng, n, f_max), geo.normal_H, "figure_eight")
-    if kind < 0.7:
+    if kind < 0.7:  # points
         return _points_task(rng, geo, t_start, n, f_max)
     return _steps_task(rng, geo, t_start, n)
 

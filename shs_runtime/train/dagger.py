@@ -68,7 +68,7 @@ class TrainConfig:
     """Teacher share of the executed action per round (the last value repeats)."""
     regions: int = 40
     """Generated task regions (T1 moved and resized), solved by TRSO; 0: T1 only."""
-    t1_share: float = 0.35
+    t1_share: float = 0.5
     """Share of episodes on T1 (the rest on the generated regions)."""
     task_time: tuple[float, float] = (12.0, 20.0)
     """Commanded part of an episode [s]."""
