@@ -460,7 +460,7 @@ def _json_default(o: Any) -> Any:
 
 
 def plot_log(log: dict[str, Any], path: Path) -> None:
-    """Losses per epoch over the rounds, the validation e_f and usable force per round (PNG)."""
+    """Losses per epoch over the rounds, the validation e_f and the staircase levels held per round (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -489,18 +489,19 @@ def plot_log(log: dict[str, Any], path: Path) -> None:
     a2.set_ylabel("validation e_f [N]")
     a2.legend(fontsize=8)
     for j, pos in enumerate(log["config"].get("val_positions", [])):
-        def usable(rows: list[dict[str, Any]], pos: str = pos) -> float:
-            u = next((v["usable"] for v in rows if v.get("position") == pos), None)
-            return np.nan if u is None else float(u)
+        # levels held, not the contiguous range: a student failing only at 0 N would show nothing
+        def held(rows: list[dict[str, Any]], pos: str = pos) -> float:
+            v = next((v for v in rows if v.get("position") == pos), None)
+            return np.nan if v is None else float(sum(v["sustained"]))
 
-        a3.plot(range(len(log["rounds"])), [usable(r["validation"]) for r in log["rounds"]], "o-", color=f"C{j}",
+        a3.plot(range(len(log["rounds"])), [held(r["validation"]) for r in log["rounds"]], "o-", color=f"C{j}",
                 label=f"student {pos}")
-        tv = usable(log.get("teacher_validation", []))
+        tv = held(log.get("teacher_validation", []))
         if np.isfinite(tv):
             a3.axhline(tv, color=f"C{j}", ls="--", label=f"teacher {pos}")
     a3.set_xlabel("round")
-    a3.set_ylabel("validation usable force [N]")
-    a3.set_ylim(-5, USABLE_TOP + 5)
+    a3.set_ylabel("validation staircase: levels sustained (of 9)")
+    a3.set_ylim(-0.5, 9.5)
     if log["config"].get("val_positions"):
         a3.legend(fontsize=8)
     fig.tight_layout()
