@@ -77,3 +77,20 @@ def test_the_validation_score_counts_a_staircases_shortfall_and_a_figure_eights_
     assert math.isinf(score([dict(fig8, fell=True), ll])) and math.isinf(score([]))
     assert describe(fig8) == "25 N e_f 3.0 N e_tan 0.5 cm"
     assert describe(ll) == "LL usable 60 N FELL" and describe(dict(ll, usable=None)) == "LL usable none FELL"
+
+
+def test_the_training_plot_draws_the_shipped_log_and_a_log_without_staircases(tmp_path) -> None:
+    import json
+    from pathlib import Path
+
+    from policies.bundle import SHIPPED_BUNDLE
+    from shs_runtime.train.dagger import LOG_FILE, plot_log
+
+    log = json.loads((Path(SHIPPED_BUNDLE) / LOG_FILE).read_text())
+    assert log["config"]["val_positions"]
+    assert any(v.get("experiment") == "exp1" for v in log["rounds"][-1]["validation"])
+    plot_log(log, tmp_path / "a.png")
+    old = dict(log, config={k: v for k, v in log["config"].items() if k != "val_positions"})  # run 5's format
+    plot_log(old, tmp_path / "b.png")
+    for f in ("a.png", "b.png"):
+        assert (tmp_path / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (tmp_path / f).stat().st_size > 20_000
