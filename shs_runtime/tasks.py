@@ -39,6 +39,8 @@ Cycles = Annotated[int, Range(0, 1000)]
 
 #: Experiment 1 positions, named from the robot's point of view.
 POSITIONS: tuple[str, ...] = ("C", "UL", "UR", "LL", "LR")
+#: Experiment 1 force levels [N], stepped through in order.
+EXP1_LEVELS: tuple[float, ...] = tuple(float(f) for f in range(0, 81, 10))
 
 
 def world_to_H(p_world: FloatArray, foot_midpoint: tuple[float, float]) -> FloatArray:
@@ -103,7 +105,7 @@ class StaticForceSteps:
 
     position_H: FloatArray
     normal_H: FloatArray
-    levels: Annotated[tuple[Force, ...], MaxLen(100)] = tuple(float(f) for f in range(0, 81, 10))
+    levels: Annotated[tuple[Force, ...], MaxLen(100)] = EXP1_LEVELS
     """Target forces [N], in order."""
     hold: Annotated[float, Range(0.0, 600.0, lo_open=True)] = 2.5
     """Time at each level [s]."""
@@ -216,7 +218,7 @@ class FigureEight:
 class ExperimentTiming:
     """Shared timing of the experiments (the defaults keep Exp. 1 + 2 under 10 min wall)."""
 
-    exp1_levels: Annotated[tuple[Force, ...], MaxLen(100)] = tuple(float(f) for f in range(0, 81, 10))
+    exp1_levels: Annotated[tuple[Force, ...], MaxLen(100)] = EXP1_LEVELS
     exp1_hold: Annotated[float, Range(0.0, 600.0, lo_open=True)] = 2.5
     exp1_settle: Duration = 1.0
     exp2_forces: Annotated[tuple[Force, ...], MaxLen(100)] = (10.0, 25.0, 40.0, 55.0, 70.0)

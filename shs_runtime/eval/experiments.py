@@ -57,7 +57,7 @@ from shs_runtime.eval.support import bundled_region, support_reference, surface_
 from shs_runtime.eval.truth import TruthSink
 from shs_runtime.runner import Runner, RunnerConfig, RunSummary
 from shs_runtime.sinks import TickRecord
-from shs_runtime.tasks import FigureEight, RegionGeometry, StaticForceSteps, Window, world_to_H
+from shs_runtime.tasks import EXP1_LEVELS, FigureEight, RegionGeometry, StaticForceSteps, Window, world_to_H
 
 FloatArray = NDArray[np.float64]
 CONTROLLERS = ("bracing", "generic", "modular", "policy")
@@ -84,9 +84,7 @@ class TrialSpec:
     seed: Annotated[int, Range(0, 2**31 - 1)] = 0
     randomise: bool = True
     bundle: str | None = None
-    levels: Annotated[tuple[Annotated[float, Range(0.0, 1000.0)], ...], MaxLen(100)] = tuple(
-        float(f) for f in range(0, 81, 10)
-    )
+    levels: Annotated[tuple[Annotated[float, Range(0.0, 1000.0)], ...], MaxLen(100)] = EXP1_LEVELS
     hold: Annotated[float, Range(0.0, 600.0, lo_open=True)] = 2.5
     settle: Annotated[float, Range(0.0, 600.0)] = 1.0
     cycles: Annotated[int, Range(1, 1000)] = 4

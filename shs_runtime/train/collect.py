@@ -49,7 +49,7 @@ from policies.observation import OBS_SIZE
 from shs_runtime.eval.experiments import FRICTION_RANGE, POLICY_READY_S, RUNNER_PREP
 from shs_runtime.eval.truth import TruthSink
 from shs_runtime.runner import Runner, RunnerConfig
-from shs_runtime.tasks import POSITIONS, RegionGeometry
+from shs_runtime.tasks import EXP1_LEVELS, POSITIONS, RegionGeometry
 from shs_runtime.train.regions import RegionSource, TrainingRegion, load_training_region
 
 FloatArray = NDArray[np.float64]
@@ -138,18 +138,21 @@ def _force_profile(rng: np.random.Generator, n: int, f_max: float) -> FloatArray
     return np.interp(np.arange(n) * CONTROL_DT, knots_t, levels)
 
 
-STEP_LEVELS = tuple(float(f) for f in range(0, 81, 10))
-"""The force staircase of "steps" tasks (Experiment 1's levels) [N]."""
 CORNER_SHARE = 0.3
 """Share of point targets placed at a corner of the region (Experiment 1's positions)."""
+
+
+def _near(rng: np.random.Generator, geo: RegionGeometry, name: str) -> FloatArray:
+    """Experiment 1's position `name` on the region, +-1 cm along each in-plane axis."""
+    p = geo.position(name)
+    return np.asarray(p + rng.uniform(-0.01, 0.01) * geo.u_H + rng.uniform(-0.01, 0.01) * geo.v_H)
 
 
 def _region_point(rng: np.random.Generator, geo: RegionGeometry) -> FloatArray:
     """A target on the region: a corner (`CORNER_SHARE`, +-1 cm) or anywhere uniformly."""
     hu, hv = geo.half_size
     if rng.random() < CORNER_SHARE:
-        p = geo.position(POSITIONS[1 + int(rng.integers(4))])
-        return np.asarray(p + rng.uniform(-0.01, 0.01) * geo.u_H + rng.uniform(-0.01, 0.01) * geo.v_H)
+        return _near(rng, geo, POSITIONS[1 + int(rng.integers(4))])
     return np.asarray(geo.centre_H + rng.uniform(-hu, hu) * geo.u_H + rng.uniform(-hv, hv) * geo.v_H)
 
 
@@ -182,11 +185,11 @@ def _steps_task(rng: np.random.Generator, geo: RegionGeometry, t_start: float, n
     staircase 0, 10, ... N holding 2-3 s a level, up to 50-80 N (the teacher's usable force).
     As long as its staircase, up to 2 `n` ticks (the default episodes' 12-20 s: whole staircases)."""
     name = POSITIONS[int(rng.integers(len(POSITIONS)))]
-    p0 = geo.position(name) + rng.uniform(-0.01, 0.01) * geo.u_H + rng.uniform(-0.01, 0.01) * geo.v_H
-    top = int(rng.integers(5, len(STEP_LEVELS)))  # the last level: 50..80 N
+    p0 = _near(rng, geo, name)
+    top = int(rng.integers(5, len(EXP1_LEVELS)))  # the last level: 50..80 N
     hold = float(rng.uniform(2.0, 3.0))
     f = [np.zeros(round(2.5 / CONTROL_DT))]
-    f += [np.full(round(hold / CONTROL_DT), STEP_LEVELS[k]) for k in range(top + 1)]
+    f += [np.full(round(hold / CONTROL_DT), EXP1_LEVELS[k]) for k in range(top + 1)]
     force = np.concatenate(f)[: 2 * n]
     return SampledTask(t_start, np.repeat(p0[None, :], len(force), axis=0), force, geo.normal_H, f"steps_{name}")
 

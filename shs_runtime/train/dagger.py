@@ -33,6 +33,7 @@ from tqdm import tqdm
 from policies.braced_policy import TAKES_OVER_BRACED
 from shs_runtime.eval import metrics as mt
 from shs_runtime.eval.executors import LocalExecutor
+from shs_runtime.tasks import EXP1_LEVELS, POSITIONS
 from shs_runtime.train.collect import PHASES, EpisodeResult, EpisodeSpec, run_episode
 from shs_runtime.train.export import (
     git_commit,
@@ -173,7 +174,6 @@ def validation_trials(cfg: TrainConfig, controller: str, bundle: Path | None) ->
     trial each, nominal calibration, seeds 97_000 + force / 98_000 + position: not the
     experiments' seeds), through the experiments' `run_trial`."""
     from shs_runtime.eval.experiments import TrialSpec, run_many
-    from shs_runtime.tasks import POSITIONS
 
     b = None if bundle is None else str(bundle)
     specs = [TrialSpec(experiment="exp2", controller=controller, force=f, seed=97_000 + int(f), bundle=b,
@@ -220,7 +220,7 @@ def _num(x: Any) -> float | None:
     return float(x) if x is not None and np.isfinite(x) else None
 
 
-USABLE_TOP = 80.0
+USABLE_TOP = EXP1_LEVELS[-1]
 """Experiment 1's top level [N]: a staircase's score term is its shortfall below this."""
 
 

@@ -10,8 +10,8 @@ import pytest
 
 pytest.importorskip("torch")
 
-from shs_runtime.tasks import POSITIONS, RegionGeometry
-from shs_runtime.train.collect import CONTROL_DT, PHASES, STEP_LEVELS, sample_task
+from shs_runtime.tasks import EXP1_LEVELS, POSITIONS, RegionGeometry
+from shs_runtime.train.collect import CONTROL_DT, PHASES, sample_task
 from shs_runtime.train.dagger import describe, fit_repeats, score
 
 GEO = RegionGeometry(centre_H=np.array([0.5, -0.15, 1.0]), u_H=np.array([0.0, -1.0, 0.0]),
@@ -39,7 +39,7 @@ def test_a_staircase_holds_one_position_and_climbs_experiment_1s_levels() -> Non
         lead = round(2.5 / CONTROL_DT)
         assert np.all(t.f[:lead] == 0.0), "2.5 s at 0 N to reach and press"
         levels = list(dict.fromkeys(t.f.tolist()))
-        assert levels == list(STEP_LEVELS[: len(levels)]) and 50.0 <= t.f.max() <= 80.0
+        assert levels == list(EXP1_LEVELS[: len(levels)]) and 50.0 <= t.f.max() <= 80.0
         assert np.all(np.diff(t.f) >= 0.0)
 
 
