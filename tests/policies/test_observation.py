@@ -145,11 +145,14 @@ def test_build_allocates_almost_nothing(builder, desc):
     p, prev = np.zeros(3), np.zeros(NUM_JOINTS)
     for _ in range(5):
         b.build(st, p, 0.0, prev)
-    tracemalloc.start()
-    before = tracemalloc.take_snapshot()
+    # Only what the builder's calls allocate (a frame of policies/observation.py on the stack):
+    # under pytest-xdist the worker's own threads allocate meanwhile too (4.9 kB once in CI).
+    ours = [tracemalloc.Filter(True, "*/policies/observation.py", all_frames=True)]
+    tracemalloc.start(64)
+    before = tracemalloc.take_snapshot().filter_traces(ours)
     for _ in range(200):
         b.build(st, p, 0.0, prev)
-    after = tracemalloc.take_snapshot()
+    after = tracemalloc.take_snapshot().filter_traces(ours)
     tracemalloc.stop()
     growth = sum(s.size_diff for s in after.compare_to(before, "filename"))
     assert growth < 4096  # nothing accumulates across ticks
